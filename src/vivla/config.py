@@ -1,0 +1,206 @@
+"""Typed parameters of every stage, validated from ``params.yaml``.
+
+Every model forbids unknown keys, so a typo in ``params.yaml`` stops the run
+with a message naming the key, the allowed keys and the closest match, instead
+of being silently ignored. ``params.yaml`` is the tiny scale (2-core CPU, no
+internet); ``params.paper.yaml`` is the paper scale, validated by the same
+models.
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import json
+import os
+import typing
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
+Suite = Literal["libero_spatial", "libero_object", "libero_goal", "libero_10"]
+Robot = Literal["Panda", "UR5e"]
+Camera = Literal["agentview", "robot0_eye_in_hand"]
+PosInt = Annotated[int, Field(ge=1)]
+NonNegFloat = Annotated[float, Field(ge=0.0)]
+
+DEFAULT_PARAMS_FILE = "params.yaml"
+
+
+class StrictModel(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+class SimParams(StrictModel):
+    """LIBERO environment settings shared by demo generation and evaluation."""
+
+    cameras: list[Camera] = Field(
+        default=["agentview", "robot0_eye_in_hand"], min_length=1,
+        description="Cameras rendered and stored; agentview is the third-person view.")
+    image_size: Annotated[int, Field(ge=16, le=1024)] = Field(
+        default=128, description="Square render resolution in pixels.")
+    render_backend: Literal["egl", "osmesa"] = Field(
+        default="egl", description="MUJOCO_GL backend for offscreen rendering on CPU.")
+    control_freq: Annotated[int, Field(ge=1, le=500)] = Field(
+        default=20, description="Controller frequency in Hz (LIBERO: 20).")
+    settle_steps: Annotated[int, Field(ge=0)] = Field(
+        default=10, description="No-op steps after reset so objects settle (community protocol).")
+
+    @field_validator("cameras")
+    @classmethod
+    def _unique_cameras(cls, v: list[str]) -> list[str]:
+        if len(set(v)) != len(v):
+            raise ValueError(f"cameras must be unique, got {v}")
+        return v
+
+
+class DemoNoiseParams(StrictModel):
+    """Seeded perturbations so no two demos of a task are the same trajectory."""
+
+    approach_offset_m: NonNegFloat = Field(
+        default=0.01, description="Std of the offset (m) of the pre-grasp and pre-place waypoints.")
+    grasp_offset_m: NonNegFloat = Field(
+        default=0.004, description="Std of the horizontal grasp-point offset (m).")
+    speed_scale: Annotated[float, Field(ge=0.0, le=0.9)] = Field(
+        default=0.15, description="Speed is multiplied by 1 + U(-s, s) per episode.")
+    action_noise: NonNegFloat = Field(
+        default=0.0, description="Std of Gaussian noise added to arm actions at each step.")
+
+
+class DemosParams(StrictModel):
+    """Scripted privileged demonstrator recording successful episodes."""
+
+    suites: list[Suite] = Field(default=["libero_object"], min_length=1)
+    tasks: list[Annotated[int, Field(ge=0, le=9)]] | None = Field(
+        default=None, description="Task indices within each suite; null means all 10.")
+    robot: Robot = Field(default="Panda", description="Embodiment that executes the demos.")
+    episodes_per_task: PosInt = Field(default=4, description="Successful episodes kept per task.")
+    max_attempts_per_task: PosInt = Field(
+        default=12, description="Give up on a task after this many attempts.")
+    max_steps: PosInt = Field(default=400, description="Step limit of one attempt.")
+    workers: PosInt = Field(default=2, description="Worker processes (one simulator each).")
+    seed: int = Field(default=0, description="Seed of the demonstrator's noise.")
+    noise: DemoNoiseParams = DemoNoiseParams()
+    output: str = Field(default="data/demos", description="Episode store written by the stage.")
+
+
+class TrackingParams(StrictModel):
+    """MLflow settings (MLFLOW_TRACKING_URI in the environment wins over tracking_uri)."""
+
+    experiment: str = Field(default="vivla", min_length=1)
+    tracking_uri: str = Field(
+        default="sqlite:///mlruns.db", description="Relative sqlite paths are project-relative.")
+    artifact_dir: str = Field(default="mlartifacts", description="Artifact root of new experiments.")
+    enabled: bool = Field(default=True, description="Set false to run stages without MLflow.")
+
+
+class Params(StrictModel):
+    """The whole ``params.yaml``: one section per stage plus shared settings."""
+
+    scale: Literal["tiny", "paper"] = "tiny"
+    seed: int = 0
+    metrics_dir: str = "metrics"
+    sim: SimParams = SimParams()
+    demos: DemosParams = DemosParams()
+    tracking: TrackingParams = TrackingParams()
+
+
+class ParamsError(ValueError):
+    """A params file that does not validate; the message names every bad key."""
+
+
+def _model_at(model: type[BaseModel], loc: tuple) -> type[BaseModel] | None:
+    """The pydantic model class that owns the field at ``loc`` (None if not a model)."""
+    current: Any = model
+    for part in loc:
+        if isinstance(part, int):
+            continue
+        if not (isinstance(current, type) and issubclass(current, BaseModel)):
+            return None
+        field = current.model_fields.get(part)
+        if field is None:
+            return None
+        current = _unwrap(field.annotation)
+    return current if isinstance(current, type) and issubclass(current, BaseModel) else None
+
+
+def _unwrap(annotation: Any) -> Any:
+    """Strip Optional / list / Annotated down to a model class, if there is one."""
+    for arg in (annotation, *typing.get_args(annotation)):
+        if isinstance(arg, type) and issubclass(arg, BaseModel):
+            return arg
+        inner = _unwrap(arg) if typing.get_args(arg) else None
+        if inner is not None:
+            return inner
+    return None
+
+
+def format_validation_error(err: ValidationError, source: str, model: type[BaseModel]) -> str:
+    lines = [f"{source}: {err.error_count()} invalid parameter(s)"]
+    for e in err.errors():
+        loc = tuple(e["loc"])
+        key = ".".join(str(p) for p in loc)
+        if e["type"] == "extra_forbidden":
+            owner = _model_at(model, loc[:-1])
+            allowed = sorted(owner.model_fields) if owner else []
+            hint = difflib.get_close_matches(str(loc[-1]), allowed, n=1)
+            msg = f"unknown key '{key}'"
+            if hint:
+                msg += f" (did you mean '{'.'.join(map(str, loc[:-1] + (hint[0],)))}'?)"
+            msg += f"; allowed keys here: {', '.join(allowed)}"
+        else:
+            msg = f"'{key}': {e['msg']} (got {e.get('input')!r})"
+        lines.append(f"  - {msg}")
+    return "\n".join(lines)
+
+
+def parse_params(data: dict[str, Any] | None, source: str = "<params>") -> Params:
+    try:
+        return Params.model_validate(data or {})
+    except ValidationError as err:
+        raise ParamsError(format_validation_error(err, source, Params)) from None
+
+
+def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    """Apply ``a.b.c=value`` overrides (value parsed as YAML) to a nested dict."""
+    data = json.loads(json.dumps(data))  # deep copy of plain YAML data
+    for item in overrides:
+        if "=" not in item:
+            raise ParamsError(f"override {item!r} is not of the form key.path=value")
+        key, raw = item.split("=", 1)
+        node = data
+        parts = key.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ParamsError(f"override {item!r}: '{part}' is not a section")
+        node[parts[-1]] = yaml.safe_load(raw)
+    return data
+
+
+def params_path_from_env(path: str | os.PathLike | None = None) -> Path:
+    return Path(path or os.environ.get("VIVLA_PARAMS", DEFAULT_PARAMS_FILE))
+
+
+def load_params(path: str | os.PathLike | None = None, overrides: list[str] = ()) -> Params:
+    """Read and validate a params file (default ``$VIVLA_PARAMS`` or ``params.yaml``)."""
+    path = params_path_from_env(path)
+    if not path.exists():
+        raise ParamsError(f"{path}: params file not found")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise ParamsError(f"{path}: not valid YAML: {err}") from None
+    if data is not None and not isinstance(data, dict):
+        raise ParamsError(f"{path}: top level must be a mapping, got {type(data).__name__}")
+    return parse_params(apply_overrides(data or {}, list(overrides)), str(path))
+
+
+def params_hash(section: BaseModel | dict[str, Any]) -> str:
+    """Short stable hash of a params section (its canonical JSON)."""
+    obj = section.model_dump(mode="json") if isinstance(section, BaseModel) else section
+    blob = json.dumps(obj, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()[:12]

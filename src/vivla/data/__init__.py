@@ -1,0 +1,1 @@
+"""Episode data: the on-disk store (LeRobot v3 layout), datasets, pairing, sources."""

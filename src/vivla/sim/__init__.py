@@ -1,0 +1,1 @@
+"""LIBERO simulation: config, environment factory, worker processes, demonstrator."""
