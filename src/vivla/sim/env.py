@@ -1,0 +1,226 @@
+"""LIBERO task environments: any suite and task, robot as a parameter, upright images.
+
+``LiberoEnv`` wraps LIBERO's ``OffScreenRenderEnv`` with the project's
+conventions: images flipped upright, an 8-D proprioceptive state (end-effector
+position, axis-angle, gripper fingers), LIBERO's own init states and success
+check. The raw robosuite environment stays reachable (``robosuite_env``) for
+the privileged scripted demonstrator.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vivla.config import SUITES, SimParams
+
+SUITE_MAX_STEPS = {"libero_spatial": 220, "libero_object": 280, "libero_goal": 300, "libero_10": 520}
+NOOP_ACTION = np.array([0, 0, 0, 0, 0, 0, -1], dtype=np.float32)
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """Everything needed to build one task environment (picklable, for workers)."""
+
+    suite: str
+    task_index: int
+    robot: str = "Panda"
+    cameras: tuple[str, ...] = ("agentview", "robot0_eye_in_hand")
+    image_size: int = 128
+    control_freq: int = 20
+    render_backend: str = "egl"
+
+    def __post_init__(self) -> None:
+        if self.suite not in SUITES:
+            raise ValueError(f"unknown suite {self.suite!r}; allowed: {', '.join(SUITES)}")
+        if not 0 <= self.task_index <= 9:
+            raise ValueError(f"task_index must be in 0..9, got {self.task_index}")
+
+    @classmethod
+    def from_params(cls, sim: SimParams, suite: str, task_index: int, robot: str) -> EnvSpec:
+        return cls(suite=suite, task_index=task_index, robot=robot, cameras=tuple(sim.cameras),
+                   image_size=sim.image_size, control_freq=sim.control_freq,
+                   render_backend=sim.render_backend)
+
+
+@dataclass(frozen=True)
+class TaskInfo:
+    suite: str
+    task_index: int
+    name: str
+    language: str
+    bddl_file: str
+
+
+def _benchmark():
+    from vivla.sim.libero_config import import_libero
+
+    import_libero()
+    from libero.libero import benchmark
+
+    return benchmark
+
+
+def task_info(suite: str, task_index: int) -> TaskInfo:
+    """Name, instruction and BDDL file of a task, without building a simulator."""
+    bench = _benchmark().get_benchmark_dict()[suite]()
+    task = bench.get_task(task_index)
+    from libero.libero import get_libero_path
+
+    bddl = Path(get_libero_path("bddl_files")) / task.problem_folder / task.bddl_file
+    return TaskInfo(suite, task_index, task.name, task.language, str(bddl))
+
+
+def init_states(suite: str, task_index: int) -> np.ndarray:
+    """LIBERO's fixed initial states of a task (50 per task), as flattened MuJoCo states."""
+    bench = _benchmark().get_benchmark_dict()[suite]()
+    return np.asarray(bench.get_task_init_states(task_index))
+
+
+def state_vector(raw_obs: dict[str, Any]) -> np.ndarray:
+    """8-D proprioception: eef position, eef axis-angle, gripper finger positions."""
+    from robosuite.utils.transform_utils import quat2axisangle
+
+    grip = np.asarray(raw_obs["robot0_gripper_qpos"], dtype=np.float32).ravel()
+    if grip.size != 2:  # grippers with more joints (Robotiq): keep the two outer ones
+        grip = np.array([grip[0], grip[-1]], dtype=np.float32)
+    return np.concatenate([
+        np.asarray(raw_obs["robot0_eef_pos"], dtype=np.float32),
+        quat2axisangle(np.asarray(raw_obs["robot0_eef_quat"])).astype(np.float32),
+        grip,
+    ])
+
+
+class LiberoEnv:
+    """One LIBERO task for one robot, with upright camera images."""
+
+    def __init__(self, spec: EnvSpec):
+        os.environ.setdefault("MUJOCO_GL", spec.render_backend)
+        if spec.render_backend == "osmesa":
+            os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+        self.spec = spec
+        self.task = task_info(spec.suite, spec.task_index)
+        import vivla.sim.robots  # noqa: F401  (registers the UR5e variants)
+        from libero.libero.envs import OffScreenRenderEnv
+
+        t0 = time.perf_counter()
+        self._env = OffScreenRenderEnv(
+            bddl_file_name=self.task.bddl_file,
+            robots=[spec.robot],
+            camera_names=list(spec.cameras),
+            camera_heights=spec.image_size,
+            camera_widths=spec.image_size,
+            control_freq=spec.control_freq,
+        )
+        self.make_seconds = time.perf_counter() - t0
+        self._init_states: np.ndarray | None = None
+        self.last_raw_obs: dict[str, Any] | None = None
+
+    # -- access for privileged controllers --------------------------------------------------
+    @property
+    def robosuite_env(self):
+        """The underlying robosuite/LIBERO problem environment (privileged access)."""
+        return self._env.env
+
+    @property
+    def sim(self):
+        return self._env.env.sim
+
+    @property
+    def init_states(self) -> np.ndarray:
+        if self._init_states is None:
+            self._init_states = init_states(self.spec.suite, self.spec.task_index)
+        return self._init_states
+
+    # -- episode API ------------------------------------------------------------------------
+    def reset(self, init_state_index: int | None = None, seed: int = 0,
+              settle_steps: int = 0) -> dict[str, Any]:
+        """Reset; with ``init_state_index``, start from LIBERO's fixed init state.
+
+        LIBERO's init states are flattened MuJoCo states of the Panda scene; for
+        another robot the object poses are transferred by joint name instead.
+        """
+        self._env.seed(seed)
+        raw = self._env.reset()
+        if init_state_index is not None:
+            state = self.init_states[init_state_index]
+            if self.spec.robot == "Panda":
+                raw = self._env.set_init_state(state)
+            else:
+                raw = self._transfer_object_state(state)
+        for _ in range(settle_steps):
+            raw, _, _, _ = self._env.step(NOOP_ACTION)
+        return self._observation(raw)
+
+    def step(self, action: np.ndarray) -> tuple[dict[str, Any], bool]:
+        """Apply one 7-D OSC action; return the observation and LIBERO's success flag."""
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != (7,):
+            raise ValueError(f"action must have shape (7,), got {action.shape}")
+        raw, _, _, _ = self._env.step(action)
+        return self._observation(raw), self.check_success()
+
+    def check_success(self) -> bool:
+        return bool(self._env.check_success())
+
+    def close(self) -> None:
+        env, self._env = getattr(self, "_env", None), None
+        if env is not None:
+            env.close()
+
+    def __enter__(self) -> LiberoEnv:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- internals --------------------------------------------------------------------------
+    def _observation(self, raw: dict[str, Any]) -> dict[str, Any]:
+        self.last_raw_obs = raw
+        # MuJoCo renders bottom-up; flip both axes as the LIBERO community does.
+        images = {cam: np.ascontiguousarray(raw[f"{cam}_image"][::-1, ::-1])
+                  for cam in self.spec.cameras}
+        return {"images": images, "state": state_vector(raw)}
+
+    def _transfer_object_state(self, panda_state: np.ndarray) -> dict[str, Any]:
+        """Set every free object joint from a Panda init state, keeping this robot's joints."""
+        ref = _panda_reference_sim(self.spec)
+        ref.set_state_from_flattened(panda_state)
+        ref.forward()
+        sim = self.sim
+        for j in range(sim.model.njnt):
+            name = sim.model.joint_id2name(j)
+            if name is None or name.startswith("robot") or name.startswith("gripper"):
+                continue
+            try:
+                ref_id = ref.model.joint_name2id(name)
+            except ValueError:
+                continue
+            a, b = sim.model.jnt_qposadr[j], ref.model.jnt_qposadr[ref_id]
+            n = _joint_qpos_size(sim.model.jnt_type[j])
+            sim.data.qpos[a:a + n] = ref.data.qpos[b:b + n]
+        sim.forward()
+        return self._env.regenerate_obs_from_state(sim.get_state().flatten())
+
+
+def _joint_qpos_size(joint_type: int) -> int:
+    return {0: 7, 1: 4, 2: 1, 3: 1}[int(joint_type)]  # free, ball, slide, hinge
+
+
+_REFERENCE_SIMS: dict[tuple[str, int], Any] = {}
+
+
+def _panda_reference_sim(spec: EnvSpec):
+    """A Panda copy of the scene (no cameras), to read object poses from its init states."""
+    key = (spec.suite, spec.task_index)
+    if key not in _REFERENCE_SIMS:
+        ref = LiberoEnv(dataclasses.replace(spec, robot="Panda", cameras=("agentview",),
+                                            image_size=16))
+        _REFERENCE_SIMS[key] = ref.sim
+    return _REFERENCE_SIMS[key]
