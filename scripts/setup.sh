@@ -22,6 +22,7 @@ fi
 
 if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$want" ] && [ -x "$VENV/bin/vivla" ]; then
   echo "[setup] up to date ($VENV)"
+  touch "$STAMP"
 else
   [ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
   PIP="$VENV/bin/python -m pip --disable-pip-version-check -q"

@@ -1,0 +1,1 @@
+"""Episode sources: simulator generators and importers of other formats."""

@@ -1,0 +1,63 @@
+"""Run simulator jobs in worker processes, one MuJoCo environment cache per process.
+
+MuJoCo and its EGL context are not shareable across processes, and one
+simulator keeps one core busy, so parallelism is processes. Workers are started
+with ``spawn`` (a forked EGL context is unusable) and each keeps the
+environments it built, keyed by ``EnvSpec``, across the jobs it receives.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from typing import Any, TypeVar
+
+from vivla.sim.env import EnvSpec, LiberoEnv
+
+J = TypeVar("J")
+R = TypeVar("R")
+
+_ENVS: dict[EnvSpec, LiberoEnv] = {}
+
+
+def cached_env(spec: EnvSpec) -> LiberoEnv:
+    """This process's environment for ``spec``, built on first use."""
+    env = _ENVS.get(spec)
+    if env is None:
+        env = _ENVS[spec] = LiberoEnv(spec)
+    return env
+
+
+def close_cached_envs() -> None:
+    while _ENVS:
+        _, env = _ENVS.popitem()
+        env.close()
+
+
+def run_jobs(fn: Callable[[J], R], jobs: Iterable[J], workers: int) -> Iterator[tuple[J, R]]:
+    """Yield ``(job, fn(job))`` as jobs finish; ``workers == 1`` runs in this process.
+
+    An exception in a job propagates (after the other running jobs are
+    cancelled), so a failing stage stops instead of silently losing work.
+    """
+    jobs = list(jobs)
+    if workers <= 1:
+        try:
+            for job in jobs:
+                yield job, fn(job)
+        finally:
+            close_cached_envs()
+        return
+    ctx = mp.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=min(workers, max(len(jobs), 1)), mp_context=ctx) as pool:
+        pending: dict[Any, J] = {pool.submit(fn, job): job for job in jobs}
+        try:
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    job = pending.pop(fut)
+                    yield job, fut.result()
+        finally:
+            for fut in pending:
+                fut.cancel()

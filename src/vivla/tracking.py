@@ -1,0 +1,101 @@
+"""MLflow, in one place: where runs go, how they are named and tagged.
+
+Default: a sqlite backend and an artifact folder inside the project
+(``params.tracking``); ``MLFLOW_TRACKING_URI`` in the environment wins. Runs
+are named ``<stage>-<params hash>`` and tagged with the stage, the hash of the
+stage's params, the scale and the git commit, so the MLflow UI can group and
+compare them (ablations are runs of one stage with different hashes).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import subprocess
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel
+
+from vivla.config import Params, TrackingParams, params_hash
+
+
+def resolve_tracking_uri(tracking: TrackingParams, root: Path) -> str:
+    uri = os.environ.get("MLFLOW_TRACKING_URI") or tracking.tracking_uri
+    prefix = "sqlite:///"
+    if uri.startswith(prefix) and not uri[len(prefix):].startswith("/"):
+        uri = prefix + str((root / uri[len(prefix):]).resolve())
+    return uri
+
+
+def artifact_location(tracking: TrackingParams, root: Path) -> str:
+    return (root / tracking.artifact_dir).resolve().as_uri()
+
+
+def _git_commit(root: Path) -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, text=True,
+                             capture_output=True, timeout=5)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def flatten(obj: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in obj.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            out.update(flatten(value, name + "."))
+        else:
+            out[name] = value
+    return out
+
+
+class StageRun:
+    """A handle that logs to an active MLflow run, or does nothing when tracking is off."""
+
+    def __init__(self, mlflow_module: Any | None):
+        self._mlflow = mlflow_module
+
+    @property
+    def active(self) -> bool:
+        return self._mlflow is not None
+
+    def log_metrics(self, metrics: Mapping[str, Any], step: int | None = None) -> None:
+        if self._mlflow is None:
+            return
+        numeric = {k: float(v) for k, v in flatten(metrics).items()
+                   if isinstance(v, (int, float)) and not isinstance(v, bool)}
+        if numeric:
+            self._mlflow.log_metrics(numeric, step=step)
+
+    def log_artifact(self, path: str | os.PathLike, artifact_path: str | None = None) -> None:
+        if self._mlflow is not None and Path(path).exists():
+            self._mlflow.log_artifact(str(path), artifact_path=artifact_path)
+
+
+@contextlib.contextmanager
+def stage_run(stage: str, params: Params, section: BaseModel,
+              root: str | os.PathLike = ".") -> Iterator[StageRun]:
+    """Open an MLflow run for one execution of ``stage`` with its params logged."""
+    if not params.tracking.enabled:
+        yield StageRun(None)
+        return
+    import mlflow
+
+    root = Path(root).resolve()
+    mlflow.set_tracking_uri(resolve_tracking_uri(params.tracking, root))
+    name = params.tracking.experiment
+    if mlflow.get_experiment_by_name(name) is None:
+        mlflow.create_experiment(name, artifact_location=artifact_location(params.tracking, root))
+    mlflow.set_experiment(name)
+    digest = params_hash(section)
+    tags = {"vivla.stage": stage, "vivla.params_hash": digest, "vivla.scale": params.scale,
+            "vivla.git_commit": _git_commit(root)}
+    with mlflow.start_run(run_name=f"{stage}-{digest}", tags=tags):
+        logged = flatten(section.model_dump(mode="json"))
+        logged.update({f"sim.{k}": v for k, v in flatten(params.sim.model_dump(mode="json")).items()})
+        mlflow.log_params({k: str(v)[:500] for k, v in logged.items()})
+        yield StageRun(mlflow)

@@ -1,0 +1,206 @@
+import json
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from vivla.data import schema
+from vivla.data.episode import Episode
+from vivla.data.store import EpisodeStore, EpisodeStoreWriter, StoreError
+
+AGENT = "observation.images.agentview"
+WRIST = "observation.images.wrist"
+
+
+def make_episode(rng, length, task, **meta):
+    return Episode(
+        task=task,
+        frames={AGENT: rng.integers(0, 256, (length, 12, 16, 3), dtype=np.uint8),
+                WRIST: rng.integers(0, 256, (length, 12, 16, 3), dtype=np.uint8)},
+        state=rng.normal(size=(length, 8)).astype(np.float32),
+        action=rng.uniform(-1, 1, size=(length, 7)).astype(np.float32),
+        extra={"latent_codes": rng.integers(0, 16, (length, 4))},
+        **meta,
+    )
+
+
+@pytest.fixture
+def episodes():
+    rng = np.random.default_rng(0)
+    return [
+        make_episode(rng, 9, "pick up the soup", suite="libero_object", suite_task_index=0,
+                     init_state_index=3, source="scripted", seed=11),
+        make_episode(rng, 5, "pick up the milk", embodiment="UR5e", role="expert",
+                     suite="libero_object", suite_task_index=4, split="unseen", seed=12),
+        make_episode(rng, 7, "pick up the soup", success=True, suite="libero_object"),
+    ]
+
+
+def write(root, episodes, **kw):
+    w = EpisodeStoreWriter(root, fps=20, robot_type="Panda", **kw)
+    for i, ep in enumerate(episodes):
+        w.add(ep, f"ep-{i:03d}")
+    return w.finalize()
+
+
+def test_round_trip_every_field(tmp_path, episodes):
+    store = write(tmp_path / "store", episodes)
+    assert len(store) == 3 and store.tasks == ["pick up the soup", "pick up the milk"]
+    assert store.info["codebase_version"] == "v3.0" and store.info["total_frames"] == 21
+    for i, ep in enumerate(episodes):
+        back = store.load_episode(i)
+        assert back.task == ep.task and back.meta() == ep.meta()
+        for key in (AGENT, WRIST):
+            np.testing.assert_array_equal(back.frames[key], ep.frames[key])
+        np.testing.assert_array_equal(back.state, ep.state)
+        np.testing.assert_array_equal(back.action, ep.action)
+        np.testing.assert_array_equal(back.extra["latent_codes"], ep.extra["latent_codes"])
+    # LeRobot's frame-level index columns are consistent with the episode table.
+    table = pq.read_table(tmp_path / "store" / schema.DATA_PATH.format(chunk_index=0, file_index=0))
+    assert table.column("index").to_pylist() == list(range(21))
+    assert table.column("episode_index").to_pylist() == [0] * 9 + [1] * 5 + [2] * 7
+    assert table.column("task_index").to_pylist() == [0] * 9 + [1] * 5 + [0] * 7
+    assert table.column("frame_index").to_pylist()[9:14] == list(range(5))
+    np.testing.assert_allclose(table.column("timestamp").to_numpy()[:3], [0, 0.05, 0.1], rtol=1e-6)
+    stats = json.loads((tmp_path / "store" / schema.STATS_PATH).read_text())
+    all_actions = np.concatenate([e.action for e in episodes])
+    np.testing.assert_allclose(stats["action"]["mean"], all_actions.mean(0), rtol=1e-5, atol=1e-6)
+    assert np.array(stats[AGENT]["mean"]).shape == (3, 1, 1)
+
+
+def test_summary_counts(tmp_path, episodes):
+    s = write(tmp_path / "store", episodes).summary()
+    assert s["episodes"] == 3 and s["frames"] == 21 and s["tasks"] == 2
+    assert s["embodiments"] == {"Panda": 2, "UR5e": 1}
+    assert s["splits"] == {"train": 2, "unseen": 1}
+
+
+def test_frame_and_vector_access_by_index(tmp_path, episodes):
+    store = write(tmp_path / "store", episodes)
+    np.testing.assert_array_equal(store.read_frames(2, AGENT, [0, 6]), episodes[2].frames[AGENT][[0, 6]])
+    np.testing.assert_array_equal(store.read_vectors(1, "action", [4]), episodes[1].action[[4]])
+    with pytest.raises(KeyError, match="no feature 'observation.images.top'"):
+        store.read_frames(0, "observation.images.top")
+
+
+def test_resume_keeps_added_episodes_across_writers(tmp_path, episodes):
+    w = EpisodeStoreWriter(tmp_path / "store", fps=20)
+    w.add(episodes[0], "ep-000")
+    # A new writer (a restarted job) sees what the previous one persisted.
+    w2 = EpisodeStoreWriter(tmp_path / "store", fps=20)
+    assert w2.has("ep-000") and not w2.has("ep-001")
+    w2.add(episodes[1], "ep-001")
+    assert len(w2.finalize()) == 2
+    assert not (tmp_path / "store.partial").exists()
+    # resume=False starts over.
+    w3 = EpisodeStoreWriter(tmp_path / "other", fps=20)
+    w3.add(episodes[0], "a")
+    assert EpisodeStoreWriter(tmp_path / "other", fps=20, resume=False).keys() == []
+
+
+def test_a_failing_rewrite_leaves_the_old_store(tmp_path, episodes, monkeypatch):
+    root = tmp_path / "store"
+    write(root, episodes[:2])
+    w = EpisodeStoreWriter(root, fps=20)
+    w.add(episodes[2], "ep-002")
+
+    def boom(*a, **k):
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(EpisodeStoreWriter, "_consolidate", boom)
+    with pytest.raises(RuntimeError, match="disk full"):
+        w.finalize()
+    assert len(EpisodeStore(root)) == 2  # the previous store, intact
+    assert not list(tmp_path.glob(".store.tmp-*"))
+    assert w.has("ep-002")  # and the new work is kept for a retry
+
+
+def test_episode_with_mismatched_features_is_refused(tmp_path, episodes):
+    w = EpisodeStoreWriter(tmp_path / "store", fps=20)
+    w.add(episodes[0], "a")
+    bad = episodes[1]
+    bad.state = bad.state[:, :6].copy()
+    with pytest.raises(StoreError, match="'observation.state'"):
+        w.add(bad, "b")
+
+
+def test_episode_with_inconsistent_lengths_is_refused(tmp_path, episodes):
+    ep = episodes[0]
+    ep.action = ep.action[:-1].copy()
+    with pytest.raises(ValueError, match="field 'action'"):
+        EpisodeStoreWriter(tmp_path / "store", fps=20).add(ep, "a")
+
+
+# ---- corrupted stores: the error names the file and the field --------------------------------
+
+def test_missing_info_field(tmp_path, episodes):
+    root = tmp_path / "store"
+    write(root, episodes)
+    info_path = root / schema.INFO_PATH
+    info = json.loads(info_path.read_text())
+    del info["fps"]
+    info_path.write_text(json.dumps(info))
+    with pytest.raises(StoreError, match=r"meta/info.json: field 'fps' is missing"):
+        EpisodeStore(root)
+
+
+def test_wrong_codebase_version(tmp_path, episodes):
+    root = tmp_path / "store"
+    write(root, episodes)
+    info_path = root / schema.INFO_PATH
+    info = json.loads(info_path.read_text())
+    info["codebase_version"] = "v2.1"
+    info_path.write_text(json.dumps(info))
+    with pytest.raises(StoreError, match="field 'codebase_version' is 'v2.1'"):
+        EpisodeStore(root)
+
+
+def test_data_file_with_wrong_column_type(tmp_path, episodes):
+    root = tmp_path / "store"
+    write(root, episodes)
+    path = root / schema.DATA_PATH.format(chunk_index=0, file_index=0)
+    table = pq.read_table(path)
+    i = table.schema.get_field_index("action")
+    table = table.set_column(i, "action", pa.array([[0.0] * 6] * table.num_rows,
+                                                   type=pa.list_(pa.float32(), 6)))
+    pq.write_table(table, path)
+    with pytest.raises(StoreError, match=r"file-000.parquet: field 'action' has type"):
+        EpisodeStore(root)
+
+
+def test_truncated_data_file(tmp_path, episodes):
+    root = tmp_path / "store"
+    write(root, episodes)
+    path = root / schema.DATA_PATH.format(chunk_index=0, file_index=0)
+    path.write_bytes(path.read_bytes()[:200])
+    with pytest.raises(StoreError, match=r"data/chunk-000/file-000.parquet: unreadable parquet"):
+        EpisodeStore(root)
+
+
+def test_missing_episode_column(tmp_path, episodes):
+    root = tmp_path / "store"
+    write(root, episodes)
+    path = root / schema.EPISODES_PATH.format(chunk_index=0, file_index=0)
+    pq.write_table(pq.read_table(path).drop(["vivla/embodiment"]), path)
+    with pytest.raises(StoreError, match=r"episodes/chunk-000/file-000.parquet: field 'vivla/embodiment' is missing"):
+        EpisodeStore(root)
+
+
+def test_lengths_that_disagree(tmp_path, episodes):
+    root = tmp_path / "store"
+    write(root, episodes)
+    info_path = root / schema.INFO_PATH
+    info = json.loads(info_path.read_text())
+    info["total_frames"] = 22
+    info_path.write_text(json.dumps(info))
+    with pytest.raises(StoreError, match="field 'total_frames' is 22 but the episodes hold 21"):
+        EpisodeStore(root)
+
+
+def test_not_a_store(tmp_path):
+    with pytest.raises(StoreError, match="not found"):
+        EpisodeStore(tmp_path / "nothing")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(StoreError, match="meta/info.json: missing"):
+        EpisodeStore(tmp_path / "empty")

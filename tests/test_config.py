@@ -1,0 +1,76 @@
+from pathlib import Path
+
+import pytest
+
+from vivla.config import ParamsError, load_params, params_hash, parse_params
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_default_params_file_is_tiny_scale_and_valid():
+    params = load_params(ROOT / "params.yaml")
+    assert params.scale == "tiny"
+    assert params.demos.suites == ["libero_object"]
+
+
+def test_paper_params_file_validates_with_the_same_models():
+    params = load_params(ROOT / "params.paper.yaml")
+    assert params.scale == "paper"
+    assert set(params.demos.suites) == {"libero_spatial", "libero_object", "libero_goal", "libero_10"}
+    tiny = load_params(ROOT / "params.yaml")
+    # Same keys, different values: the paper scale is a config, never a fork.
+    assert tiny.model_dump().keys() == params.model_dump().keys()
+
+
+def _write(tmp_path, text):
+    path = tmp_path / "params.yaml"
+    path.write_text(text)
+    return path
+
+
+def test_typo_names_the_key_the_allowed_keys_and_the_closest_match(tmp_path):
+    path = _write(tmp_path, "demos:\n  episodes_per_tsk: 3\n")
+    with pytest.raises(ParamsError) as err:
+        load_params(path)
+    msg = str(err.value)
+    assert str(path) in msg
+    assert "unknown key 'demos.episodes_per_tsk'" in msg
+    assert "did you mean 'demos.episodes_per_task'" in msg
+    assert "allowed keys here:" in msg and "workers" in msg
+
+
+def test_wrong_type_and_out_of_range_and_bad_choice(tmp_path):
+    path = _write(tmp_path, "sim:\n  image_size: big\ndemos:\n  workers: 0\n  robot: Kuka\n")
+    with pytest.raises(ParamsError) as err:
+        load_params(path)
+    msg = str(err.value)
+    assert "'sim.image_size'" in msg and "'big'" in msg
+    assert "'demos.workers'" in msg and "greater than or equal to 1" in msg
+    assert "'demos.robot'" in msg and "'Panda' or 'UR5e'" in msg
+
+
+def test_unknown_top_level_section(tmp_path):
+    with pytest.raises(ParamsError, match="unknown key 'demo'.*did you mean 'demos'"):
+        load_params(_write(tmp_path, "demo: {}\n"))
+
+
+def test_overrides_apply_and_are_validated(tmp_path):
+    path = _write(tmp_path, "demos:\n  workers: 2\n")
+    assert load_params(path, ["demos.workers=1"]).demos.workers == 1
+    with pytest.raises(ParamsError, match="demos.workers"):
+        load_params(path, ["demos.workers=-3"])
+    with pytest.raises(ParamsError, match="not of the form"):
+        load_params(path, ["demos.workers"])
+
+
+def test_missing_file_and_bad_yaml(tmp_path):
+    with pytest.raises(ParamsError, match="not found"):
+        load_params(tmp_path / "nope.yaml")
+    with pytest.raises(ParamsError, match="not valid YAML"):
+        load_params(_write(tmp_path, "demos: [\n"))
+
+
+def test_params_hash_is_stable_and_sensitive():
+    a, b = parse_params({}), parse_params({"demos": {"seed": 1}})
+    assert params_hash(a.demos) == params_hash(parse_params({}).demos)
+    assert params_hash(a.demos) != params_hash(b.demos)
