@@ -9,7 +9,6 @@ the privileged scripted demonstrator.
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import time
 from dataclasses import dataclass
@@ -189,38 +188,42 @@ class LiberoEnv:
         return {"images": images, "state": state_vector(raw)}
 
     def _transfer_object_state(self, panda_state: np.ndarray) -> dict[str, Any]:
-        """Set every free object joint from a Panda init state, keeping this robot's joints."""
-        ref = _panda_reference_sim(self.spec)
-        ref.set_state_from_flattened(panda_state)
-        ref.forward()
+        """Place every object as in a Panda init state, keeping this robot's own joints.
+
+        A flattened MuJoCo state is ``[time, qpos, qvel]``. In LIBERO's Panda
+        scenes the robot's 9 joints (7 arm, 2 fingers) come first, then the
+        objects' joints in BDDL order, the same order as in this scene, so the
+        objects' block is read at a fixed offset (checked against the length).
+        """
         sim = self.sim
-        for j in range(sim.model.njnt):
-            name = sim.model.joint_id2name(j)
-            if name is None or name.startswith("robot") or name.startswith("gripper"):
-                continue
-            try:
-                ref_id = ref.model.joint_name2id(name)
-            except ValueError:
-                continue
-            a, b = sim.model.jnt_qposadr[j], ref.model.jnt_qposadr[ref_id]
-            n = _joint_qpos_size(sim.model.jnt_type[j])
-            sim.data.qpos[a:a + n] = ref.data.qpos[b:b + n]
+        model = sim.model
+        joints = [j for j in range(model.njnt)
+                  if not (model.joint_id2name(j) or "").startswith(("robot", "gripper", "mount"))]
+        joints.sort(key=lambda j: model.jnt_qposadr[j])
+        nq = sum(_joint_qpos_size(model.jnt_type[j]) for j in joints)
+        nv = sum(_joint_dof_size(model.jnt_type[j]) for j in joints)
+        expected = 1 + PANDA_SCENE_ROBOT_DOFS + nq + PANDA_SCENE_ROBOT_DOFS + nv
+        if panda_state.shape != (expected,):
+            raise ValueError(f"{self.spec.suite} task {self.spec.task_index}: init state has "
+                             f"length {panda_state.shape[0]}, expected {expected} for a Panda scene "
+                             f"with {nq} object qpos")
+        src = 1 + PANDA_SCENE_ROBOT_DOFS
+        for j in joints:
+            n = _joint_qpos_size(model.jnt_type[j])
+            a = model.jnt_qposadr[j]
+            sim.data.qpos[a:a + n] = panda_state[src:src + n]
+            sim.data.qvel[model.jnt_dofadr[j]:model.jnt_dofadr[j] + _joint_dof_size(model.jnt_type[j])] = 0
+            src += n
         sim.forward()
         return self._env.regenerate_obs_from_state(sim.get_state().flatten())
+
+
+PANDA_SCENE_ROBOT_DOFS = 9
 
 
 def _joint_qpos_size(joint_type: int) -> int:
     return {0: 7, 1: 4, 2: 1, 3: 1}[int(joint_type)]  # free, ball, slide, hinge
 
 
-_REFERENCE_SIMS: dict[tuple[str, int], Any] = {}
-
-
-def _panda_reference_sim(spec: EnvSpec):
-    """A Panda copy of the scene (no cameras), to read object poses from its init states."""
-    key = (spec.suite, spec.task_index)
-    if key not in _REFERENCE_SIMS:
-        ref = LiberoEnv(dataclasses.replace(spec, robot="Panda", cameras=("agentview",),
-                                            image_size=16))
-        _REFERENCE_SIMS[key] = ref.sim
-    return _REFERENCE_SIMS[key]
+def _joint_dof_size(joint_type: int) -> int:
+    return {0: 6, 1: 3, 2: 1, 3: 1}[int(joint_type)]

@@ -1,0 +1,563 @@
+"""Scripted, privileged demonstrator for LIBERO tasks (Panda, OSC_POSE delta actions).
+
+The demonstrator reads object, region and gripper poses straight from the
+MuJoCo simulator each step and drives LIBERO's OSC controller towards waypoints
+with a clipped proportional law. A task is planned from its BDDL goal
+(``parsed_problem["goal_state"]``) into a sequence of *primitives*; each
+primitive is a generator of waypoint *phases*, so it can branch on what
+happened in the simulator (e.g. re-grasp after a missed grasp).
+
+Supported now: ``in`` / ``on`` goals as ``pick_and_place`` (measured on
+libero_object). New skills (open drawer, turn on stove, ...) are new primitive
+generators plus a case in ``plan_goal``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from vivla.sim.env import LiberoEnv
+
+# LIBERO's default OSC_POSE controller: |action| = 1 means 5 cm / 0.5 rad per step.
+POS_SCALE = 0.05
+ROT_SCALE = 0.5
+GRIP_OPEN, GRIP_CLOSE = -1.0, 1.0
+
+# Panda gripper geometry (measured): the grip site sits between the finger pads,
+# fingertips reach ~1 cm below it and the palm starts ~4.5 cm above it.
+MAX_GRASP_WIDTH = 0.072      # widest object side the open fingers straddle safely
+FINGER_GAP = 0.076           # inner distance between the open finger pads
+FINGERTIP_BELOW_SITE = 0.010
+FINGER_DEPTH = 0.035         # how far below an object's top the grip site may go (palm clear)
+
+
+class UnsupportedTaskError(ValueError):
+    """The BDDL goal has a predicate (or object) this demonstrator cannot plan."""
+
+
+@dataclass(frozen=True)
+class DemoNoise:
+    """Seeded perturbations so that no two demos are the same trajectory."""
+
+    approach_offset_m: float = 0.01   # std of offset of pre-grasp / pre-place waypoints
+    grasp_offset_m: float = 0.004     # std of horizontal grasp-point offset
+    speed_scale: float = 0.15         # speed multiplied by 1+U(-s,s) per episode
+    action_noise: float = 0.0         # std of gaussian noise on arm actions each step
+
+
+# ----------------------------------------------------------------------------------------
+# Privileged view of the scene
+# ----------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Box:
+    """Axis-aligned box given by its low and high corners."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+
+    @property
+    def center(self) -> np.ndarray:
+        return 0.5 * (self.lo + self.hi)
+
+    @property
+    def size(self) -> np.ndarray:
+        return self.hi - self.lo
+
+
+class Scene:
+    """Reads poses from the live simulator.
+
+    robosuite rebuilds the MuJoCo model on every reset, so a Scene must be made
+    after ``env.reset`` and not kept across episodes.
+    """
+
+    def __init__(self, env: LiberoEnv):
+        self.rs = env.robosuite_env
+        self.sim = env.sim
+        self.model = self.sim.model._model
+        self.data = self.sim.data._data
+        self._grip_site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE,
+                                            self.rs.robots[0].gripper.important_sites["grip_site"])
+        self._finger_qpos = [self.model.jnt_qposadr[self.model.joint(j).id]
+                             for j in self.rs.robots[0].gripper.joints]
+        self._geoms: dict[str, np.ndarray] = {}
+
+    # -- robot ------------------------------------------------------------------------
+    def eef_pos(self) -> np.ndarray:
+        return self.data.site_xpos[self._grip_site].copy()
+
+    def eef_mat(self) -> np.ndarray:
+        return self.data.site_xmat[self._grip_site].reshape(3, 3).copy()
+
+    def finger_qpos(self) -> np.ndarray:
+        return self.data.qpos[self._finger_qpos].copy()
+
+    # -- objects ------------------------------------------------------------------------
+    def object_names(self) -> list[str]:
+        return list(self.rs.objects_dict)
+
+    def has_object(self, name: str) -> bool:
+        return name in self.rs.objects_dict
+
+    def has_region(self, name: str) -> bool:
+        return name in getattr(self.rs, "object_sites_dict", {})
+
+    def body_id(self, obj: str) -> int:
+        return int(self.rs.obj_body_id[obj])
+
+    def body_pose(self, obj: str) -> tuple[np.ndarray, np.ndarray]:
+        b = self.body_id(obj)
+        return self.data.xpos[b].copy(), self.data.xmat[b].reshape(3, 3).copy()
+
+    def _collision_geoms(self, obj: str) -> np.ndarray:
+        if obj not in self._geoms:
+            root = self.body_id(obj)
+            m = self.model
+            bodies = {root}
+            for b in range(root + 1, m.nbody):  # MuJoCo orders children after parents
+                if m.body_parentid[b] in bodies:
+                    bodies.add(b)
+            ids = [g for g in range(m.ngeom) if m.geom_bodyid[g] in bodies
+                   and (m.geom_contype[g] or m.geom_conaffinity[g])]
+            self._geoms[obj] = np.array(ids, dtype=int)
+        return self._geoms[obj]
+
+    def _geom_corners(self, obj: str) -> np.ndarray:
+        """World-frame corners of the bounding boxes of an object's collision geoms."""
+        ids = self._collision_geoms(obj)
+        aabb = self.model.geom_aabb[ids]                       # (n, 6): center, half size
+        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+        local = aabb[:, None, :3] + signs[None] * aabb[:, None, 3:]   # (n, 8, 3)
+        mats = self.data.geom_xmat[ids].reshape(-1, 3, 3)
+        return (np.einsum("nij,nkj->nki", mats, local) + self.data.geom_xpos[ids][:, None]).reshape(-1, 3)
+
+    def world_box(self, obj: str) -> Box:
+        c = self._geom_corners(obj)
+        return Box(c.min(0), c.max(0))
+
+    def local_box(self, obj: str) -> Box:
+        """Bounding box of the object in its own body frame (pose-independent shape)."""
+        pos, mat = self.body_pose(obj)
+        c = (self._geom_corners(obj) - pos) @ mat
+        return Box(c.min(0), c.max(0))
+
+    def region_box(self, region: str) -> Box:
+        """A site region as LIBERO's ``in_box`` sees it (axis-aligned, |R @ size|)."""
+        site = self.rs.object_sites_dict[region]
+        pos = self.sim.data.get_site_xpos(region).copy()
+        mat = self.sim.data.get_site_xmat(region).reshape(3, 3)
+        half = np.abs(mat @ np.asarray(site.size, dtype=float))
+        return Box(pos - half, pos + half)
+
+    def region_owner(self, region: str) -> str | None:
+        site = self.rs.object_sites_dict[region]
+        parent = getattr(site, "parent_name", None)
+        if parent in self.rs.objects_dict or parent in getattr(self.rs, "fixtures_dict", {}):
+            return parent
+        for name in list(self.rs.objects_dict) + list(getattr(self.rs, "fixtures_dict", {})):
+            if region.startswith(name + "_"):
+                return name
+        return None
+
+    def obstacle_top(self, exclude: str) -> float:
+        """Highest point of every other movable object (what a carried object must clear)."""
+        tops = [self.world_box(o).hi[2] for o in self.object_names() if o != exclude]
+        return max(tops, default=0.0)
+
+
+# ----------------------------------------------------------------------------------------
+# Phases and rotations
+# ----------------------------------------------------------------------------------------
+
+def down_mat(close_yaw: float) -> np.ndarray:
+    """Gripper pointing down, fingers closing along the horizontal angle ``close_yaw``.
+
+    The grip site's x axis is the finger-closing axis and its z axis the approach
+    direction (Panda default: closing along world y, i.e. yaw pi/2).
+    """
+    c, s = math.cos(close_yaw), math.sin(close_yaw)
+    return np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
+
+
+def rot_error(target: np.ndarray, current: np.ndarray) -> np.ndarray:
+    """World-frame axis-angle taking ``current`` to ``target`` (OSC premultiplies deltas)."""
+    q = np.empty(4)
+    mujoco.mju_mat2Quat(q, (target @ current.T).ravel())   # w, x, y, z
+    if q[0] < 0:
+        q = -q
+    v = q[1:]
+    n = np.linalg.norm(v)
+    if n < 1e-9:
+        return np.zeros(3)
+    return v / n * 2.0 * math.atan2(n, q[0])
+
+
+Target = Callable[[], tuple[np.ndarray, np.ndarray]]
+
+
+@dataclass
+class Phase:
+    """Track a (possibly moving) waypoint with a fixed gripper command until reached."""
+
+    name: str
+    target: Target                 # () -> (grip-site position, orientation matrix)
+    gripper: float
+    tol: float = 0.01              # position tolerance (m) to finish
+    speed: float = 0.85            # max |arm action| component
+    min_steps: int = 0
+    max_steps: int = 60
+    until: Callable[[], bool] | None = None   # alternative finish condition
+    steps: int = 0
+
+
+def _wrap_half_turn(a: float) -> float:
+    """Angle mod pi into [-pi/2, pi/2): parallel-jaw grasps are symmetric under a half turn."""
+    return (a + math.pi / 2) % math.pi - math.pi / 2
+
+
+# ----------------------------------------------------------------------------------------
+# Primitives
+# ----------------------------------------------------------------------------------------
+
+@dataclass
+class EpisodeParams:
+    """Per-episode randomness, drawn at reset."""
+
+    speed: float
+    rng: np.random.Generator
+    noise: DemoNoise
+
+    def approach_offset(self, horizontal_only: bool = False) -> np.ndarray:
+        s = self.noise.approach_offset_m
+        off = np.clip(self.rng.normal(0.0, s, 3), -2.5 * s, 2.5 * s) if s > 0 else np.zeros(3)
+        if horizontal_only:
+            off[2] = 0.0
+        return off
+
+
+@dataclass
+class PlanContext:
+    scene: Scene
+    params: EpisodeParams
+    failures: list[str] = field(default_factory=list)
+
+
+def _grasp_frame(scene: Scene, obj: str) -> tuple[float, np.ndarray, float]:
+    """Closing yaw, horizontal closing axis (world) and object width along it."""
+    _, mat = scene.body_pose(obj)
+    size = scene.local_box(obj).size
+    up = int(np.argmax(np.abs(mat[2])))          # body axis closest to world vertical
+    horiz = [i for i in range(3) if i != up]
+    widths = [size[i] for i in horiz]
+    i = horiz[int(np.argmin(widths))]
+    if max(widths) < 1.15 * min(widths):         # round-ish: keep the current wrist yaw
+        yaw = math.atan2(scene.eef_mat()[1, 0], scene.eef_mat()[0, 0])
+        width = max(widths)
+    else:
+        axis = mat[:, i]
+        yaw = math.atan2(axis[1], axis[0])
+        width = min(widths)
+    yaw = _wrap_half_turn(yaw - math.pi / 2) + math.pi / 2   # nearest to the default pi/2
+    return yaw, np.array([math.cos(yaw), math.sin(yaw), 0.0]), float(width)
+
+
+def graspable_width(scene: Scene, obj: str) -> float:
+    return _grasp_frame(scene, obj)[2]
+
+
+def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarray],
+                   rim_z: float, retries: int = 2) -> Iterator[Phase]:
+    """Top-down grasp of ``obj``, carry above obstacles, lower and release.
+
+    ``place(hang)`` gives the grip-site release position for an object hanging
+    ``hang`` metres below the grip site (so the primitive is target-agnostic);
+    ``rim_z`` is the height the carried object must clear to reach it.
+    """
+    scene, p = ctx.scene, ctx.params
+    for attempt in range(retries + 1):
+        yaw, close_axis, width = _grasp_frame(scene, obj)
+        rot = down_mat(yaw)
+        along = np.array([-close_axis[1], close_axis[0], 0.0])
+        # Horizontal grasp offset; along the closing axis it must not land a finger on the object.
+        s = p.noise.grasp_offset_m
+        margin = max(0.0, (FINGER_GAP - width) / 2 - 0.003)
+        o_close = float(np.clip(p.rng.normal(0, s), -margin, margin)) if s > 0 else 0.0
+        o_along = float(np.clip(p.rng.normal(0, s), -2 * s, 2 * s)) if s > 0 else 0.0
+        local = scene.local_box(obj)
+        box = scene.world_box(obj)
+        height = box.size[2]
+        # Grasp mid-height, but high enough on tall objects to keep the palm clear of the top.
+        z_rel = max(FINGERTIP_BELOW_SITE + 0.001, min(height / 2, 0.04), height - FINGER_DEPTH)
+        body0, mat0 = scene.body_pose(obj)
+        center_local = local.center.copy()
+
+        def grasp_point(center_local=center_local, o_close=o_close, o_along=o_along,
+                        z_rel=z_rel, close_axis=close_axis, along=along):
+            pos, mat = scene.body_pose(obj)
+            c = pos + mat @ center_local
+            bottom = scene.world_box(obj).lo[2]
+            return np.array([c[0], c[1], bottom + z_rel]) + o_close * close_axis + o_along * along
+
+        pre_off = p.approach_offset() + np.array([0, 0, 0.06 + 0.01 * attempt])
+        pre_off[2] = max(pre_off[2], 0.04)
+        yield Phase("approach", lambda g=grasp_point, o=pre_off, r=rot: (g() + o, r),
+                    GRIP_OPEN, tol=0.015, max_steps=80)
+        yield Phase("descend", lambda g=grasp_point, r=rot: (g(), r), GRIP_OPEN, tol=0.006,
+                    speed=0.6, max_steps=50)
+        hold = scene.eef_pos()
+        last = [scene.finger_qpos()]
+
+        def fingers_stopped(last=last):
+            q = scene.finger_qpos()
+            moved = np.abs(q - last[0]).max()
+            last[0] = q
+            return moved < 4e-4
+
+        yield Phase("grasp", lambda h=hold, r=rot: (h, r), GRIP_CLOSE, tol=0.0, min_steps=5,
+                    max_steps=14, until=fingers_stopped)
+        eef0, bottom0 = scene.eef_pos(), scene.world_box(obj).lo[2]
+        hang = eef0[2] - bottom0
+        carry_z = max(scene.obstacle_top(obj), rim_z) + 0.03 + hang
+        lift_to = np.array([eef0[0], eef0[1], eef0[2] + min(0.06, carry_z - eef0[2])])
+        yield Phase("lift", lambda t=lift_to, r=rot: (t, r), GRIP_CLOSE, tol=0.015,
+                    speed=0.7, max_steps=40)
+        rise_eef = scene.eef_pos()[2] - eef0[2]
+        rise_obj = scene.world_box(obj).lo[2] - bottom0
+        if rise_eef > 0.02 and rise_obj > 0.6 * rise_eef:
+            break
+        ctx.failures.append(f"grasp {attempt} of {obj} missed")
+        up = scene.eef_pos() + np.array([0, 0, 0.03])
+        yield Phase("regrasp_open", lambda u=up, r=rot: (u, r), GRIP_OPEN, tol=0.0,
+                    min_steps=6, max_steps=6)
+    else:
+        return
+    # Measured hang: the object may have slipped a little in the fingers.
+    hang = scene.eef_pos()[2] - scene.world_box(obj).lo[2]
+    carry_z = max(scene.obstacle_top(obj), rim_z) + 0.03 + hang
+    up = scene.eef_pos()
+    yield Phase("carry_up", lambda: (np.array([up[0], up[1], carry_z]), rot), GRIP_CLOSE,
+                tol=0.02, max_steps=40)
+    release = place(hang)
+    pre_place = release + p.approach_offset(horizontal_only=True)
+    yield Phase("transit", lambda: (np.array([pre_place[0], pre_place[1], carry_z]), rot),
+                GRIP_CLOSE, tol=0.015, max_steps=90)
+    yield Phase("lower", lambda: (place(hang), rot), GRIP_CLOSE, tol=0.01, speed=0.6,
+                max_steps=50)
+    here = scene.eef_pos()
+    yield Phase("release", lambda: (here, rot), GRIP_OPEN, tol=0.0, min_steps=6, max_steps=6)
+    yield Phase("retreat", lambda: (here + np.array([0, 0, 0.08]), rot), GRIP_OPEN, tol=0.02,
+                max_steps=30)
+
+
+def _in_region_place(scene: Scene, region: str, owner: str | None) -> Callable[[float], np.ndarray]:
+    """Release point: object bottom 3 cm above the floor of the region, at its centre."""
+    def place(hang: float) -> np.ndarray:
+        box = scene.region_box(region)
+        z_floor = box.lo[2]
+        if owner is not None and scene.has_object(owner):
+            z_floor = max(z_floor, scene.world_box(owner).lo[2])
+        return np.array([box.center[0], box.center[1], z_floor + 0.03 + hang])
+    return place
+
+
+def _on_place(scene: Scene, target: str) -> Callable[[float], np.ndarray]:
+    """Release point: object bottom 1.5 cm above the target's top (region or object)."""
+    def place(hang: float) -> np.ndarray:
+        if scene.has_region(target):
+            box = scene.region_box(target)
+            owner = scene.region_owner(target)
+            top = scene.world_box(owner).hi[2] if owner and scene.has_object(owner) else box.lo[2]
+        else:
+            box = scene.world_box(target)
+            top = box.hi[2]
+        return np.array([box.center[0], box.center[1], top + 0.015 + hang])
+    return place
+
+
+# ----------------------------------------------------------------------------------------
+# Planning from the BDDL goal
+# ----------------------------------------------------------------------------------------
+
+def plan_goal(ctx: PlanContext, goal_state: list) -> list[Callable[[], Iterator[Phase]]]:
+    """One primitive per goal predicate (LIBERO goals are conjunctions)."""
+    scene = ctx.scene
+    plan = []
+    for pred in goal_state:
+        name = str(pred[0]).lower()
+        args = [str(a) for a in pred[1:]]
+        if name in ("in", "on") and len(args) == 2:
+            obj, target = args
+            if not scene.has_object(obj):
+                raise UnsupportedTaskError(f"goal predicate {name!r}: {obj!r} is not a movable object")
+            if graspable_width(scene, obj) > MAX_GRASP_WIDTH:
+                raise UnsupportedTaskError(
+                    f"goal predicate {name!r}: {obj!r} is too wide for a top-down grasp")
+            if name == "in":
+                if not scene.has_region(target):
+                    raise UnsupportedTaskError(f"goal predicate 'in': target {target!r} is not a region")
+                owner = scene.region_owner(target)
+                place = _in_region_place(scene, target, owner)
+                rim = scene.world_box(owner).hi[2] if owner and scene.has_object(owner) \
+                    else scene.region_box(target).hi[2]
+            else:
+                if not (scene.has_region(target) or scene.has_object(target)):
+                    raise UnsupportedTaskError(f"goal predicate 'on': unknown target {target!r}")
+                place = _on_place(scene, target)
+                rim = place(0.0)[2]
+            plan.append(lambda o=obj, pl=place, r=rim: pick_and_place(ctx, o, pl, r))
+        else:
+            raise UnsupportedTaskError(f"goal predicate {name!r} is not supported: {pred}")
+    return plan
+
+
+# ----------------------------------------------------------------------------------------
+# The demonstrator
+# ----------------------------------------------------------------------------------------
+
+class ScriptedDemonstrator:
+    """Privileged waypoint controller; ``act()`` reads the simulator and returns an action."""
+
+    POS_GAIN = 2.0   # commanded delta = gain * error (OSC tracks ~1/4 of a delta per step)
+    ROT_GAIN = 1.5
+    ROT_TOL = 0.08   # rad, orientation must be this close before a phase finishes
+
+    def __init__(self, env: LiberoEnv, noise: DemoNoise = DemoNoise(),
+                 rng: np.random.Generator | None = None):
+        self.env = env
+        self.noise = noise
+        self.rng = rng if rng is not None else np.random.default_rng()
+        self._phases: Iterator[Phase] | None = None
+        self._phase: Phase | None = None
+        self._done = True
+        self._gripper = GRIP_OPEN
+        self.ctx: PlanContext | None = None
+        self.phase_log: list[tuple[str, int, float]] = []
+
+    # -- public API -----------------------------------------------------------------------
+    def reset(self) -> None:
+        """Build the plan for the current episode; call right after ``env.reset(...)``."""
+        scene = Scene(self.env)
+        s = self.noise.speed_scale
+        speed = 1.0 + (self.rng.uniform(-s, s) if s > 0 else 0.0)
+        self.ctx = PlanContext(scene, EpisodeParams(speed, self.rng, self.noise))
+        goal = self.env.robosuite_env.parsed_problem["goal_state"]
+        primitives = plan_goal(self.ctx, goal)
+        self._phases = (ph for make in primitives for ph in make())
+        self._phase = None
+        self._done = False
+        self._gripper = GRIP_OPEN
+        self.phase_log = []
+        self._advance()
+
+    @property
+    def done(self) -> bool:
+        return self._done
+
+    @property
+    def phase(self) -> str | None:
+        return None if self._phase is None else self._phase.name
+
+    def act(self) -> np.ndarray:
+        if self.ctx is None:
+            raise RuntimeError("call reset() after env.reset() before act()")
+        scene = self.ctx.scene
+        for _ in range(8):  # finish phases whose goal is already met, then act on the next
+            ph = self._phase
+            if ph is None:
+                break
+            pos, rot = ph.target()
+            err = pos - scene.eef_pos()
+            rerr = rot_error(rot, scene.eef_mat())
+            reached = np.linalg.norm(err) <= ph.tol and np.linalg.norm(rerr) <= self.ROT_TOL
+            finished = ph.steps >= ph.min_steps and (
+                reached or (ph.until is not None and ph.until()))
+            if ph.steps >= ph.max_steps or finished:
+                self._advance(float(np.linalg.norm(err)))
+                continue
+            break
+        if self._phase is None:  # plan over: hold still with the last gripper command
+            return np.array([0, 0, 0, 0, 0, 0, self._gripper], dtype=np.float32)
+        ph.steps += 1
+        self._gripper = ph.gripper
+        return self._action(err, rerr, ph)
+
+    # -- internals ------------------------------------------------------------------------
+    def _advance(self, err: float = 0.0) -> None:
+        if self._phase is not None:  # (name, steps, final position error) for diagnostics
+            self.phase_log.append((self._phase.name, self._phase.steps, round(err, 4)))
+        try:
+            self._phase = next(self._phases) if self._phases is not None else None
+        except StopIteration:
+            self._phase = None
+        if self._phase is None:
+            self._done = True
+
+    def _action(self, err: np.ndarray, rerr: np.ndarray, ph: Phase) -> np.ndarray:
+        p = self.ctx.params
+        arm = np.zeros(6)
+        arm[:3] = self.POS_GAIN * err / POS_SCALE
+        limit = min(1.0, ph.speed * p.speed)
+        peak = np.abs(arm[:3]).max()
+        if peak > limit:   # scale, not clip per axis, so the path stays straight
+            arm[:3] *= limit / peak
+        arm[3:] = np.clip(self.ROT_GAIN * rerr / ROT_SCALE, -1.0, 1.0)
+        if self.noise.action_noise > 0:
+            arm += self.rng.normal(0.0, self.noise.action_noise, 6)
+        action = np.concatenate([np.clip(arm, -1.0, 1.0), [ph.gripper]])
+        return action.astype(np.float32)
+
+
+# ----------------------------------------------------------------------------------------
+# Running one demo
+# ----------------------------------------------------------------------------------------
+
+@dataclass
+class DemoResult:
+    frames: dict[str, np.ndarray]   # camera -> (T, H, W, 3) uint8, observation before action t
+    states: np.ndarray              # (T, 8) float32
+    actions: np.ndarray             # (T, 7) float32, as sent
+    success: bool
+    steps: int
+    seconds: float
+
+
+def run_demo(env: LiberoEnv, demonstrator: ScriptedDemonstrator, init_state_index: int,
+             seed: int, max_steps: int, settle_steps: int = 10) -> DemoResult:
+    """Reset to a LIBERO init state and run the demonstrator until success or ``max_steps``.
+
+    The demonstrator's perturbations come from its own generator (``rng`` at
+    construction), not from ``seed``, which seeds the environment.
+    """
+    t0 = time.perf_counter()
+    obs = env.reset(init_state_index=init_state_index, seed=seed, settle_steps=settle_steps)
+    demonstrator.reset()
+    frames: dict[str, list[np.ndarray]] = {cam: [] for cam in obs["images"]}
+    states, actions = [], []
+    success = False
+    for _ in range(max_steps):
+        action = demonstrator.act()
+        for cam, img in obs["images"].items():
+            frames[cam].append(img)
+        states.append(obs["state"])
+        actions.append(action)
+        obs, success = env.step(action)
+        if success:
+            break
+    steps = len(actions)
+    h = w = env.spec.image_size
+    return DemoResult(
+        frames={cam: (np.stack(f) if f else np.zeros((0, h, w, 3), np.uint8))
+                for cam, f in frames.items()},
+        states=np.asarray(states, dtype=np.float32).reshape(steps, 8),
+        actions=np.asarray(actions, dtype=np.float32).reshape(steps, 7),
+        success=bool(success),
+        steps=steps,
+        seconds=time.perf_counter() - t0,
+    )
