@@ -31,8 +31,10 @@ def dvc_stage_graph(repo_dir: str | os.PathLike = ".") -> dict[str, list[str]]:
 
     with Repo(str(repo_dir)) as repo:
         graph = repo.index.graph  # edges point from a stage to the stages it depends on
-        return {s.addressing: sorted(d.addressing for d in graph.successors(s))
-                for s in graph.nodes if s.addressing != "dvc.yaml" and not s.is_data_source}
+        # Stages of the top-level dvc.yaml, by name (.dvc data sources have no command).
+        stages = [s for s in graph.nodes if getattr(s, "cmd", None)]
+        return {s.name: sorted(d.name for d in graph.successors(s) if d in stages)
+                for s in stages}
 
 
 def stage_order(graph: dict[str, list[str]], targets: list[str] | None = None) -> list[str]:

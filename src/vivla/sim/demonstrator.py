@@ -214,6 +214,8 @@ class Phase:
     min_steps: int = 0
     max_steps: int = 60
     until: Callable[[], bool] | None = None   # alternative finish condition
+    settle: float | None = None    # also require eef speed below this (m/step) to finish
+    align_xy: float | None = None  # hold height while the horizontal error exceeds this (m)
     steps: int = 0
 
 
@@ -307,10 +309,11 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
 
         pre_off = p.approach_offset() + np.array([0, 0, 0.06 + 0.01 * attempt])
         pre_off[2] = max(pre_off[2], 0.04)
+        # Settle above the object so the descent starts without lateral drift.
         yield Phase("approach", lambda g=grasp_point, o=pre_off, r=rot: (g() + o, r),
-                    GRIP_OPEN, tol=0.015, max_steps=80)
+                    GRIP_OPEN, tol=0.01, settle=0.004, max_steps=80)
         yield Phase("descend", lambda g=grasp_point, r=rot: (g(), r), GRIP_OPEN, tol=0.006,
-                    speed=0.6, max_steps=50)
+                    speed=0.6, align_xy=0.004, max_steps=50)
         hold = scene.eef_pos()
         last = [scene.finger_qpos()]
 
@@ -349,7 +352,7 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
     yield Phase("transit", lambda: (np.array([pre_place[0], pre_place[1], carry_z]), rot),
                 GRIP_CLOSE, tol=0.015, max_steps=90)
     yield Phase("lower", lambda: (place(hang), rot), GRIP_CLOSE, tol=0.01, speed=0.6,
-                max_steps=50)
+                align_xy=0.02, max_steps=50)
     here = scene.eef_pos()
     yield Phase("release", lambda: (here, rot), GRIP_OPEN, tol=0.0, min_steps=6, max_steps=6)
     yield Phase("retreat", lambda: (here + np.array([0, 0, 0.08]), rot), GRIP_OPEN, tol=0.02,
@@ -424,7 +427,10 @@ def plan_goal(ctx: PlanContext, goal_state: list) -> list[Callable[[], Iterator[
 class ScriptedDemonstrator:
     """Privileged waypoint controller; ``act()`` reads the simulator and returns an action."""
 
-    POS_GAIN = 2.0   # commanded delta = gain * error (OSC tracks ~1/4 of a delta per step)
+    # The OSC moves the eef ~1/4 of a commanded delta per step; delta = 2*error - 1*velocity
+    # settles a 15 cm move in ~14 steps with < 1 mm overshoot (measured).
+    POS_GAIN = 2.0
+    POS_DAMP = 1.0
     ROT_GAIN = 1.5
     ROT_TOL = 0.08   # rad, orientation must be this close before a phase finishes
 
@@ -437,6 +443,7 @@ class ScriptedDemonstrator:
         self._phase: Phase | None = None
         self._done = True
         self._gripper = GRIP_OPEN
+        self._prev_eef: np.ndarray | None = None
         self.ctx: PlanContext | None = None
         self.phase_log: list[tuple[str, int, float]] = []
 
@@ -453,6 +460,7 @@ class ScriptedDemonstrator:
         self._phase = None
         self._done = False
         self._gripper = GRIP_OPEN
+        self._prev_eef = scene.eef_pos()
         self.phase_log = []
         self._advance()
 
@@ -468,14 +476,18 @@ class ScriptedDemonstrator:
         if self.ctx is None:
             raise RuntimeError("call reset() after env.reset() before act()")
         scene = self.ctx.scene
+        eef = scene.eef_pos()
+        vel = eef - self._prev_eef
+        self._prev_eef = eef
         for _ in range(8):  # finish phases whose goal is already met, then act on the next
             ph = self._phase
             if ph is None:
                 break
             pos, rot = ph.target()
-            err = pos - scene.eef_pos()
+            err = pos - eef
             rerr = rot_error(rot, scene.eef_mat())
-            reached = np.linalg.norm(err) <= ph.tol and np.linalg.norm(rerr) <= self.ROT_TOL
+            reached = (np.linalg.norm(err) <= ph.tol and np.linalg.norm(rerr) <= self.ROT_TOL
+                       and (ph.settle is None or np.linalg.norm(vel) <= ph.settle))
             finished = ph.steps >= ph.min_steps and (
                 reached or (ph.until is not None and ph.until()))
             if ph.steps >= ph.max_steps or finished:
@@ -486,7 +498,9 @@ class ScriptedDemonstrator:
             return np.array([0, 0, 0, 0, 0, 0, self._gripper], dtype=np.float32)
         ph.steps += 1
         self._gripper = ph.gripper
-        return self._action(err, rerr, ph)
+        if ph.align_xy is not None and np.linalg.norm(err[:2]) > ph.align_xy:
+            err = np.array([err[0], err[1], 0.0])
+        return self._action(err, vel, rerr, ph)
 
     # -- internals ------------------------------------------------------------------------
     def _advance(self, err: float = 0.0) -> None:
@@ -499,10 +513,10 @@ class ScriptedDemonstrator:
         if self._phase is None:
             self._done = True
 
-    def _action(self, err: np.ndarray, rerr: np.ndarray, ph: Phase) -> np.ndarray:
+    def _action(self, err: np.ndarray, vel: np.ndarray, rerr: np.ndarray, ph: Phase) -> np.ndarray:
         p = self.ctx.params
         arm = np.zeros(6)
-        arm[:3] = self.POS_GAIN * err / POS_SCALE
+        arm[:3] = (self.POS_GAIN * err - self.POS_DAMP * vel) / POS_SCALE
         limit = min(1.0, ph.speed * p.speed)
         peak = np.abs(arm[:3]).max()
         if peak > limit:   # scale, not clip per axis, so the path stays straight

@@ -1,0 +1,46 @@
+import os
+
+import numpy as np
+import pytest
+
+from vivla.sim.env import EnvSpec
+from vivla.sim.workers import cached_env, run_jobs
+
+
+def _square(x):
+    return x * x, os.getpid()
+
+
+def _fail(x):
+    if x == 2:
+        raise RuntimeError("job 2 broke")
+    return x
+
+
+def test_jobs_run_in_worker_processes():
+    results = dict(run_jobs(_square, range(6), workers=2))
+    assert {k: v[0] for k, v in results.items()} == {i: i * i for i in range(6)}
+    assert os.getpid() not in {pid for _, pid in results.values()}
+
+
+def test_one_worker_runs_in_process():
+    results = dict(run_jobs(_square, [3], workers=1))
+    assert results[3] == (9, os.getpid())
+
+
+def test_a_failing_job_stops_the_run():
+    with pytest.raises(RuntimeError, match="job 2 broke"):
+        list(run_jobs(_fail, range(4), workers=2))
+
+
+def _step_env(task_index):
+    env = cached_env(EnvSpec("libero_object", task_index, cameras=("agentview",), image_size=32))
+    env.reset(init_state_index=0)
+    obs, _ = env.step(np.array([0, 0, 0.5, 0, 0, 0, -1.0]))
+    return obs["state"], os.getpid(), id(env) == id(cached_env(env.spec))
+
+
+@pytest.mark.sim
+def test_environments_live_in_workers():
+    out = dict(run_jobs(_step_env, [0, 1], workers=2))
+    assert all(state.shape == (8,) and cached for state, _, cached in out.values())

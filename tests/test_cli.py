@@ -1,0 +1,43 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.data.test_store import make_episode, write
+from vivla.cli import main
+
+VIVLA = str(Path(sys.executable).parent / "vivla")
+
+
+def test_help_lists_the_stages():
+    out = subprocess.run([VIVLA, "--help"], capture_output=True, text=True, check=True).stdout
+    assert "demos" in out and "params" in out and "data" in out
+
+
+def test_params_typo_exits_2_with_the_key(tmp_path, capsys):
+    bad = tmp_path / "p.yaml"
+    bad.write_text("demos:\n  episode_per_task: 2\n")
+    assert main(["params", "check", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "unknown key 'demos.episode_per_task'" in err and "demos.episodes_per_task" in err
+
+
+def test_stage_with_invalid_params_does_not_run(tmp_path, capsys):
+    bad = tmp_path / "p.yaml"
+    bad.write_text("demos:\n  workers: many\n")
+    assert main(["-p", str(bad), "--root", str(tmp_path), "demos"]) == 2
+    assert "'demos.workers'" in capsys.readouterr().err
+    assert not (tmp_path / "metrics").exists()
+
+
+def test_data_info(tmp_path, capsys):
+    rng = np.random.default_rng(0)
+    write(tmp_path / "store", [make_episode(rng, 4, "t", embodiment="UR5e")])
+    assert main(["data", "info", str(tmp_path / "store")]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["episodes"] == 1 and summary["embodiments"] == {"UR5e": 1}
+    assert main(["data", "info", str(tmp_path / "missing")]) == 1
+    assert "episode store not found" in capsys.readouterr().err

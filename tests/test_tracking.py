@@ -1,0 +1,47 @@
+import mlflow
+import pytest
+
+from vivla.config import parse_params
+from vivla.tracking import flatten, resolve_tracking_uri, stage_run
+
+
+@pytest.fixture
+def params(tmp_path):
+    return parse_params({"tracking": {"tracking_uri": "sqlite:///runs/mlruns.db",
+                                      "artifact_dir": "art", "experiment": "test-exp"}})
+
+
+def test_relative_sqlite_uri_is_inside_the_project(tmp_path, params, monkeypatch):
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    assert resolve_tracking_uri(params.tracking, tmp_path) == f"sqlite:///{tmp_path}/runs/mlruns.db"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", "sqlite:////elsewhere/x.db")
+    assert resolve_tracking_uri(params.tracking, tmp_path) == "sqlite:////elsewhere/x.db"
+
+
+def test_stage_run_is_named_tagged_and_logs(tmp_path, params, monkeypatch):
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    (tmp_path / "runs").mkdir()
+    with stage_run("demos", params, params.demos, tmp_path) as run:
+        run.log_metrics({"success_rate": 0.75, "tasks": {"a": {"steps": 3}}, "name": "x"})
+        run_id = mlflow.active_run().info.run_id
+    client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/runs/mlruns.db")
+    r = client.get_run(run_id)
+    assert r.info.run_name.startswith("demos-")
+    assert r.data.tags["vivla.stage"] == "demos" and r.data.tags["vivla.scale"] == "tiny"
+    assert r.info.run_name == f"demos-{r.data.tags['vivla.params_hash']}"
+    assert r.data.metrics == {"success_rate": 0.75, "tasks.a.steps": 3.0}
+    assert r.data.params["episodes_per_task"] == "4"
+    exp = client.get_experiment_by_name("test-exp")
+    assert exp.artifact_location == (tmp_path / "art").resolve().as_uri()
+
+
+def test_disabled_tracking_does_nothing(tmp_path):
+    params = parse_params({"tracking": {"enabled": False}})
+    with stage_run("demos", params, params.demos, tmp_path) as run:
+        assert not run.active
+        run.log_metrics({"x": 1})
+    assert not list(tmp_path.iterdir())
+
+
+def test_flatten():
+    assert flatten({"a": {"b": 1, "c": {"d": 2}}, "e": 3}) == {"a.b": 1, "a.c.d": 2, "e": 3}
