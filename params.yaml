@@ -12,6 +12,7 @@ sim:                          # LIBERO environments (demos and evaluation)
   render_backend: egl         # MUJOCO_GL: egl or osmesa
   control_freq: 20            # Hz, LIBERO's default
   settle_steps: 10            # no-op steps after reset (community protocol)
+  hard_reset: false           # rebuild the model at each reset (2.3 s vs 0.25 s); same init states
 
 demos:                        # stage `demos`: scripted privileged demonstrator
   suites: [libero_object]

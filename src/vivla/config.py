@@ -48,6 +48,9 @@ class SimParams(StrictModel):
         default=20, description="Controller frequency in Hz (LIBERO: 20).")
     settle_steps: Annotated[int, Field(ge=0)] = Field(
         default=10, description="No-op steps after reset so objects settle (community protocol).")
+    hard_reset: bool = Field(
+        default=False, description="Rebuild the MuJoCo model at every reset (LIBERO's default; "
+        "2.3 s instead of 0.25 s here). Off is equivalent when starting from init states.")
 
     @field_validator("cameras")
     @classmethod

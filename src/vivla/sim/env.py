@@ -34,6 +34,7 @@ class EnvSpec:
     image_size: int = 128
     control_freq: int = 20
     render_backend: str = "egl"
+    hard_reset: bool = False
 
     def __post_init__(self) -> None:
         if self.suite not in SUITES:
@@ -45,7 +46,7 @@ class EnvSpec:
     def from_params(cls, sim: SimParams, suite: str, task_index: int, robot: str) -> EnvSpec:
         return cls(suite=suite, task_index=task_index, robot=robot, cameras=tuple(sim.cameras),
                    image_size=sim.image_size, control_freq=sim.control_freq,
-                   render_backend=sim.render_backend)
+                   render_backend=sim.render_backend, hard_reset=sim.hard_reset)
 
 
 @dataclass(frozen=True)
@@ -116,6 +117,7 @@ class LiberoEnv:
             camera_heights=spec.image_size,
             camera_widths=spec.image_size,
             control_freq=spec.control_freq,
+            hard_reset=spec.hard_reset,
         )
         self.make_seconds = time.perf_counter() - t0
         self._init_states: np.ndarray | None = None

@@ -1,0 +1,46 @@
+"""Scripted demonstrator on one libero_object task (needs the LIBERO simulator)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.sim
+
+
+@pytest.fixture(scope="module")
+def env():
+    from vivla.sim.env import EnvSpec, LiberoEnv
+
+    # Small images: the test is about control, rendering only has to work.
+    e = LiberoEnv(EnvSpec("libero_object", 0, image_size=64))
+    yield e
+    e.close()
+
+
+def test_demo_succeeds_with_expected_shapes(env):
+    from vivla.sim.demonstrator import DemoNoise, ScriptedDemonstrator, run_demo
+
+    demo = ScriptedDemonstrator(env, DemoNoise(), np.random.default_rng(0))
+    r = run_demo(env, demo, init_state_index=0, seed=0, max_steps=280)
+
+    assert r.success and env.check_success()
+    assert 0 < r.steps <= 280
+    assert set(r.frames) == set(env.spec.cameras)
+    for frames in r.frames.values():
+        assert frames.shape == (r.steps, 64, 64, 3) and frames.dtype == np.uint8
+    assert r.states.shape == (r.steps, 8) and r.states.dtype == np.float32
+    assert r.actions.shape == (r.steps, 7) and r.actions.dtype == np.float32
+    assert np.all(np.abs(r.actions) <= 1.0)
+    assert set(np.unique(r.actions[:, 6])) <= {-1.0, 1.0}
+    assert r.seconds > 0
+
+
+def test_unsupported_goal_names_the_predicate(env, monkeypatch):
+    from vivla.sim.demonstrator import ScriptedDemonstrator, UnsupportedTaskError
+
+    env.reset(init_state_index=0, seed=0)
+    problem = dict(env.robosuite_env.parsed_problem, goal_state=[["open", "basket_1"]])
+    monkeypatch.setattr(env.robosuite_env, "parsed_problem", problem)
+    with pytest.raises(UnsupportedTaskError, match="'open'"):
+        ScriptedDemonstrator(env).reset()
