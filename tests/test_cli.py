@@ -41,3 +41,14 @@ def test_data_info(tmp_path, capsys):
     assert summary["episodes"] == 1 and summary["embodiments"] == {"UR5e": 1}
     assert main(["data", "info", str(tmp_path / "missing")]) == 1
     assert "episode store not found" in capsys.readouterr().err
+
+
+def test_data_sheet_writes_a_png(tmp_path):
+    from PIL import Image
+
+    rng = np.random.default_rng(0)
+    write(tmp_path / "store", [make_episode(rng, 8, "a"), make_episode(rng, 5, "b", embodiment="UR5e")])
+    out = tmp_path / "sheet.png"
+    assert main(["data", "sheet", str(tmp_path / "store"), "--out", str(out)]) == 0
+    with Image.open(out) as img:
+        assert img.size == (16 * 6, (12 + 14) * 2)

@@ -37,8 +37,10 @@ def build_parser() -> argparse.ArgumentParser:
     p_params.add_argument("action", choices=["check"])
     p_params.add_argument("file", nargs="?", default=None)
     p_data = sub.add_parser("data", help="inspect an episode store")
-    p_data.add_argument("action", choices=["info"])
+    p_data.add_argument("action", choices=["info", "sheet"],
+                        help="info: counts as JSON; sheet: contact-sheet PNG (--out)")
     p_data.add_argument("store", help="path of the store folder")
+    p_data.add_argument("--out", default=None, help="PNG path for 'sheet' (default: STORE.png)")
     return parser
 
 
@@ -72,7 +74,14 @@ def main(argv: list[str] | None = None) -> int:
             from vivla.data.store import EpisodeStore, StoreError
 
             try:
-                print(json.dumps(EpisodeStore(args.store).summary(), indent=2))
+                store = EpisodeStore(args.store)
+                if args.action == "sheet":
+                    from vivla.data.contact_sheet import contact_sheet
+
+                    out = args.out or f"{str(args.store).rstrip('/')}.png"
+                    print(contact_sheet(store, out))
+                else:
+                    print(json.dumps(store.summary(), indent=2))
             except StoreError as err:
                 print(f"error: {err}", file=sys.stderr)
                 return 1
