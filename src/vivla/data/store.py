@@ -211,6 +211,8 @@ class EpisodeStoreWriter:
         keys = self.keys()
         if not keys:
             raise StoreError(f"{self.root}: no episodes were added; nothing to write")
+        if self.features is None:  # shards were added by other writers (worker processes)
+            self.features = json.loads(self._features_file.read_text())
         with atomic_directory(self.root) as tmp:
             self._consolidate(keys, tmp)
         self.discard()
