@@ -7,12 +7,15 @@ stages:
       - src/vivla/data/sources/scripted_demos.py
       - src/vivla/data/store.py
       - src/vivla/data/episode.py
+      - src/vivla/data/contact_sheet.py
       - src/vivla/sim
     params:
       - sim
       - demos
     outs:
       - data/demos
+    plots:
+      - reports/demos_contact_sheet.png
     metrics:
       - metrics/demos.json:
           cache: false

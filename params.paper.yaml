@@ -29,6 +29,7 @@ demos:                        # stage `demos`: scripted privileged demonstrator
     speed_scale: 0.15
     action_noise: 0.0
   output: data/demos
+  contact_sheet: reports/demos_contact_sheet.png
 
 tracking:                     # MLflow (MLFLOW_TRACKING_URI overrides tracking_uri)
   experiment: vivla-paper

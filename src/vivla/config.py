@@ -88,6 +88,8 @@ class DemosParams(StrictModel):
     seed: int = Field(default=0, description="Seed of the demonstrator's noise.")
     noise: DemoNoiseParams = DemoNoiseParams()
     output: str = Field(default="data/demos", description="Episode store written by the stage.")
+    contact_sheet: str = Field(default="reports/demos_contact_sheet.png",
+                               description="PNG with a few frames of one episode per task.")
 
 
 class TrackingParams(StrictModel):

@@ -24,6 +24,7 @@ from tqdm import tqdm
 from vivla.atomic import write_json_atomic, write_text_atomic
 from vivla.config import Params, params_hash
 from vivla.data import schema
+from vivla.data.contact_sheet import contact_sheet
 from vivla.data.episode import Episode
 from vivla.data.store import EpisodeStoreWriter
 from vivla.sim.env import EnvSpec
@@ -187,4 +188,7 @@ def run_demos(params: Params, root: Path, tracker=None) -> dict[str, Any]:
     bar.close()
     wall = time.perf_counter() - t0
     store = writer.finalize()
+    sheet = contact_sheet(store, root / d.contact_sheet)
+    if tracker is not None:
+        tracker.log_artifact(sheet)
     return summarize(records, d.workers, wall, store.summary())
