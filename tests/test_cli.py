@@ -4,7 +4,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from tests.data.test_store import make_episode, write
 from vivla.cli import main

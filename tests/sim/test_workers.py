@@ -55,7 +55,7 @@ def test_env_pool_steps_environments_in_parallel_processes():
         obs = pool.reset([0, 1])
         assert [o["images"]["agentview"].shape for o in obs] == [(32, 32, 3)] * 2
         out = pool.step([np.array([0, 0, 0.5, 0, 0, 0, -1.0])] * 2)
-        assert all(o["state"][2] > before["state"][2] for (o, _), before in zip(out, obs))
+        assert all(o["state"][2] > before["state"][2] for (o, _), before in zip(out, obs, strict=True))
         assert pool.call("check_success") == [False, False]
         with pytest.raises(EnvWorkerError, match=r"worker 0 .*action must have shape \(7,\)"):
             pool.step([np.zeros(3), np.zeros(7)])

@@ -361,7 +361,7 @@ class EpisodeStore:
         if "task_index" not in df.columns:
             raise StoreError(f"{path}: field 'task_index' is missing")
         tasks = [""] * len(df)
-        for task, idx in zip(df.index, df["task_index"]):
+        for task, idx in zip(df.index, df["task_index"], strict=True):
             if not 0 <= int(idx) < len(df):
                 raise StoreError(f"{path}: field 'task_index' has {idx} out of range 0..{len(df)-1}")
             tasks[int(idx)] = str(task)

@@ -106,8 +106,9 @@ class LiberoEnv:
             os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
         self.spec = spec
         self.task = task_info(spec.suite, spec.task_index)
-        import vivla.sim.robots  # noqa: F401  (registers the UR5e variants)
         from libero.libero.envs import OffScreenRenderEnv
+
+        import vivla.sim.robots  # noqa: F401  (registers the UR5e variants)
 
         t0 = time.perf_counter()
         self._env = OffScreenRenderEnv(

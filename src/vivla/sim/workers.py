@@ -136,7 +136,7 @@ class EnvPool:
 
     def _broadcast(self, cmd: str, args: list[Any], only: list[int] | None = None) -> list[Any]:
         ids = range(len(self)) if only is None else only
-        for i, arg in zip(ids, args):
+        for i, arg in zip(ids, args, strict=True):
             self._conns[i].send((cmd, arg))
         # Collect every answer before raising, so no reply is left in a pipe.
         results, first_error = [], None
@@ -154,7 +154,7 @@ class EnvPool:
               settle_steps: int = 0, only: list[int] | None = None) -> list[dict[str, Any]]:
         seeds = seeds or [0] * len(init_state_indices)
         args = [{"init_state_index": i, "seed": s, "settle_steps": settle_steps}
-                for i, s in zip(init_state_indices, seeds)]
+                for i, s in zip(init_state_indices, seeds, strict=True)]
         return self._broadcast("reset", args, only)
 
     def step(self, actions: list[Any], only: list[int] | None = None) -> list[tuple[dict, bool]]:
@@ -165,7 +165,7 @@ class EnvPool:
         return self._broadcast("call", [(name, args)] * len(self))
 
     def close(self) -> None:
-        for i, conn in enumerate(self._conns):
+        for conn in self._conns:
             try:
                 conn.send(("close", None))
                 conn.recv()
