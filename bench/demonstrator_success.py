@@ -2,8 +2,8 @@
 
     .venv/bin/python bench/demonstrator_success.py --suite libero_object --tasks 0-9 --trials 10
 
-Prints one line per task (success rate, mean steps and seconds per episode) and
-a summary. ``--jobs`` runs tasks in parallel processes (each builds its own env).
+Prints one line per task (success rate, mean steps and seconds per episode; seconds
+include the reset and rendering) and a summary. ``--jobs`` runs tasks in parallel processes (each builds its own env).
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ def parse_tasks(text: str) -> list[int]:
 
 
 def run_task(suite: str, task: int, trials: int, robot: str, seed: int, max_steps: int | None,
-             no_noise: bool, image_size: int) -> dict:
+             no_noise: bool, image_size: int, init_start: int = 0) -> dict:
     import numpy as np
 
     from vivla.sim.demonstrator import DemoNoise, ScriptedDemonstrator, run_demo
@@ -40,7 +40,7 @@ def run_task(suite: str, task: int, trials: int, robot: str, seed: int, max_step
     limit = max_steps or SUITE_MAX_STEPS[suite]
     episodes = []
     try:
-        for i in range(trials):
+        for i in range(init_start, init_start + trials):
             r = run_demo(env, demo, init_state_index=i, seed=seed + i, max_steps=limit)
             episodes.append({"init": i, "success": r.success, "steps": r.steps,
                              "seconds": r.seconds, "phases": demo.phase_log,
@@ -56,7 +56,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--suite", default="libero_object")
     ap.add_argument("--tasks", default="0-9", help="e.g. 0-9 or 0,3,5")
-    ap.add_argument("--trials", type=int, default=10, help="init states 0..trials-1")
+    ap.add_argument("--trials", type=int, default=10, help="init states start..start+trials-1")
+    ap.add_argument("--init-start", type=int, default=0, help="first LIBERO init state")
     ap.add_argument("--robot", default="Panda")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--max-steps", type=int, default=None, help="default: LIBERO's suite limit")
@@ -68,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
 
     tasks = parse_tasks(args.tasks)
     job_args = [(args.suite, t, args.trials, args.robot, args.seed, args.max_steps,
-                 args.no_noise, args.image_size) for t in tasks]
+                 args.no_noise, args.image_size, args.init_start) for t in tasks]
     t0 = time.perf_counter()
     results = []
     if args.jobs <= 1:
@@ -79,9 +80,9 @@ def main(argv: list[str] | None = None) -> int:
             results = [f.result() for f in as_completed(futures)]
     results.sort(key=lambda r: r["task"])
 
-    print(f"\n{args.suite} robot={args.robot} trials={args.trials} "
+    print(f"\n{args.suite} robot={args.robot} trials={args.trials} init_start={args.init_start} "
           f"noise={'off' if args.no_noise else 'default'}")
-    print(f"{'task':>4}  {'success':>7}  {'steps':>6}  {'sec/ep':>6}  name")
+    print(f"{'task':>4}  {'success':>7}  {'steps':>6}  {'max':>4}  {'sec/ep':>6}  {'regrasp':>7}  name")
     all_eps = []
     for r in results:
         eps = r["episodes"]
@@ -89,11 +90,14 @@ def main(argv: list[str] | None = None) -> int:
         rate = sum(e["success"] for e in eps) / len(eps)
         steps = sum(e["steps"] for e in eps) / len(eps)
         secs = sum(e["seconds"] for e in eps) / len(eps)
+        longest = max(e["steps"] for e in eps)
+        regrasp = sum(any("missed" in f for f in e["failures"]) for e in eps)
         flag = "" if rate >= 0.9 else "  <-- below 0.9"
-        print(f"{r['task']:>4}  {rate:>7.2f}  {steps:>6.1f}  {secs:>6.1f}  {r['name']}{flag}")
+        print(f"{r['task']:>4}  {rate:>7.2f}  {steps:>6.1f}  {longest:>4}  {secs:>6.1f}  "
+              f"{regrasp:>7}  {r['name']}{flag}")
     n = len(all_eps)
     print(f" all  {sum(e['success'] for e in all_eps) / n:>7.2f}  "
-          f"{sum(e['steps'] for e in all_eps) / n:>6.1f}  "
+          f"{sum(e['steps'] for e in all_eps) / n:>6.1f}  {max(e['steps'] for e in all_eps):>4}  "
           f"{sum(e['seconds'] for e in all_eps) / n:>6.1f}  ({n} episodes, "
           f"{time.perf_counter() - t0:.0f}s wall)")
     return 0

@@ -2,7 +2,7 @@
 
 The demonstrator reads object, region and gripper poses straight from the
 MuJoCo simulator each step and drives LIBERO's OSC controller towards waypoints
-with a clipped proportional law. A task is planned from its BDDL goal
+with a clipped proportional law (plus a little velocity damping). A task is planned from its BDDL goal
 (``parsed_problem["goal_state"]``) into a sequence of *primitives*; each
 primitive is a generator of waypoint *phases*, so it can branch on what
 happened in the simulator (e.g. re-grasp after a missed grasp).
@@ -14,6 +14,7 @@ generators plus a case in ``plan_goal``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable, Iterator
@@ -30,7 +31,7 @@ ROT_SCALE = 0.5
 GRIP_OPEN, GRIP_CLOSE = -1.0, 1.0
 
 # Panda gripper geometry (measured): the grip site sits between the finger pads,
-# fingertips reach ~1 cm below it and the palm starts ~4.5 cm above it.
+# fingertips reach ~1 cm below it and the palm starts ~3.5 cm above it.
 MAX_GRASP_WIDTH = 0.072      # widest object side the open fingers straddle safely
 FINGER_GAP = 0.076           # inner distance between the open finger pads
 FINGERTIP_BELOW_SITE = 0.010
@@ -251,27 +252,154 @@ class PlanContext:
     failures: list[str] = field(default_factory=list)
 
 
-def _grasp_frame(scene: Scene, obj: str) -> tuple[float, np.ndarray, float]:
-    """Closing yaw, horizontal closing axis (world) and object width along it."""
+def _cross2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def _convex_hull(pts: np.ndarray) -> np.ndarray:
+    """2-D convex hull (monotone chain), counter-clockwise."""
+    pts = np.unique(np.round(pts, 6), axis=0)
+    if len(pts) < 3:
+        return pts
+
+    def half(points):
+        out: list[np.ndarray] = []
+        for q in points:
+            while len(out) >= 2 and _cross2(out[-1] - out[-2], q - out[-2]) <= 0:
+                out.pop()
+            out.append(q)
+        return out[:-1]
+
+    return np.array(half(pts) + half(pts[::-1]))
+
+
+def footprint(scene: Scene, obj: str, spacing: float = 0.005) -> np.ndarray:
+    """Points on the outline of an object's horizontal footprint (its body-frame box)."""
+    pos, mat = scene.body_pose(obj)
+    box = scene.local_box(obj)
+    signs = np.array([[sx, sy, sz] for sx in (0, 1) for sy in (0, 1) for sz in (0, 1)])
+    corners = pos + (box.lo + signs * box.size) @ mat.T
+    hull = _convex_hull(corners[:, :2])
+    pts = []
+    for a, b in zip(hull, np.roll(hull, -1, axis=0), strict=True):
+        n = max(1, int(np.ceil(np.linalg.norm(b - a) / spacing)))
+        pts.append(a + np.linspace(0, 1, n, endpoint=False)[:, None] * (b - a))
+    return np.concatenate(pts) if pts else hull
+
+
+def _inside_hull(hull: np.ndarray, q: np.ndarray) -> bool:
+    if len(hull) < 3:
+        return False
+    edges = np.roll(hull, -1, axis=0) - hull
+    return bool(np.all(_cross2(edges, q - hull) >= 0))
+
+
+# Panda hand footprints in the grasp frame (u: closing axis, v: across), from collision boxes:
+# the palm is ~21 cm long along u and starts ~3 cm above the grip site; the open fingers
+# reach from 3 to 7 cm along u and ~1.3 cm below it.
+HAND_HALF = (0.105, 0.038)
+HAND_BOTTOM = 0.03
+FINGER_SPAN = (0.030, 0.070)
+FINGER_HALF_V = 0.013
+CLEAR_OK = 0.012   # clearance (m) to other objects that counts as free
+
+
+def _hand_clearance(scene: Scene, obj: str, point: np.ndarray, yaw: float,
+                    obstacles: dict[str, tuple[np.ndarray, float]]) -> float:
+    """Smallest horizontal gap between the hand/fingers at a grasp pose and other objects."""
+    u = np.array([math.cos(yaw), math.sin(yaw)])
+    v = np.array([-u[1], u[0]])
+    best = np.inf
+    for name, (pts, top) in obstacles.items():
+        if name == obj:
+            continue
+        rel = pts - point[:2]
+        pu, pv = np.abs(rel @ u), np.abs(rel @ v)
+        if top > point[2] + HAND_BOTTOM:   # tall enough to reach the palm
+            du, dv = np.maximum(pu - HAND_HALF[0], 0), np.maximum(pv - HAND_HALF[1], 0)
+            best = min(best, float(np.hypot(du, dv).min()))
+            if _inside_hull(_convex_hull(pts), point[:2]):
+                best = 0.0
+        if top > point[2] - FINGERTIP_BELOW_SITE:
+            du = np.maximum(np.maximum(FINGER_SPAN[0] - pu, pu - FINGER_SPAN[1]), 0)
+            dv = np.maximum(pv - FINGER_HALF_V, 0)
+            best = min(best, float(np.hypot(du, dv).min()))
+    return best
+
+
+@dataclass(frozen=True)
+class GraspChoice:
+    yaw: float            # finger-closing direction (world, radians)
+    width: float          # object width along it
+    shift: float          # grasp point offset from the footprint centre, across the closing axis
+    clearance: float      # gap from hand and fingers to other objects
+
+
+def _object_widths(scene: Scene, obj: str) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Horizontal body axes (world, 2-D) sorted narrow-first, their widths, round-ish flag."""
     _, mat = scene.body_pose(obj)
     size = scene.local_box(obj).size
     up = int(np.argmax(np.abs(mat[2])))          # body axis closest to world vertical
-    horiz = [i for i in range(3) if i != up]
-    widths = [size[i] for i in horiz]
-    i = horiz[int(np.argmin(widths))]
-    if max(widths) < 1.15 * min(widths):         # round-ish: keep the current wrist yaw
-        yaw = math.atan2(scene.eef_mat()[1, 0], scene.eef_mat()[0, 0])
-        width = max(widths)
-    else:
-        axis = mat[:, i]
-        yaw = math.atan2(axis[1], axis[0])
-        width = min(widths)
-    yaw = _wrap_half_turn(yaw - math.pi / 2) + math.pi / 2   # nearest to the default pi/2
-    return yaw, np.array([math.cos(yaw), math.sin(yaw), 0.0]), float(width)
+    horiz = sorted((i for i in range(3) if i != up), key=lambda i: size[i])
+    widths = np.array([size[i] for i in horiz])
+    axes = np.array([mat[:2, i] / max(np.linalg.norm(mat[:2, i]), 1e-9) for i in horiz])
+    return axes, widths, bool(widths[1] < 1.15 * widths[0])
+
+
+def choose_grasp(scene: Scene, obj: str, z_grasp: float) -> GraspChoice:
+    """Closing direction across the object's narrow side, turned or shifted if the palm would
+    hit a neighbour.
+
+    The palm is much longer than the object along the closing axis, so next to a
+    tall neighbour the straight grasp collides; rotating the wrist (while the
+    object still fits between the fingers) or gripping off-centre along the
+    object's long side usually frees it. The cheapest free candidate wins.
+    """
+    axes, widths, round_ish = _object_widths(scene, obj)
+    base = math.atan2(axes[0][1], axes[0][0])
+    outline = footprint(scene, obj)
+    center = outline.mean(0)
+    rel = outline - center
+    obstacles = {o: (footprint(scene, o), scene.world_box(o).hi[2])
+                 for o in scene.object_names() if o != obj}
+    candidates = []
+    for deg in (0, 10, -10, 20, -20, 30, -30, 45, -45, 60, -60, 75, -75, 90):
+        yaw = base + math.radians(deg)
+        u = np.array([math.cos(yaw), math.sin(yaw)])
+        v = np.array([-u[1], u[0]])
+        width = float(widths[1]) if round_ish else float(np.ptp(rel @ u))
+        if width > MAX_GRASP_WIDTH:
+            continue
+        # Off-centre grasps keep the finger pads (~1.5 cm wide) on the object.
+        reach = 0.008 if round_ish else max(0.0, np.ptp(rel @ v) / 2 - 0.015)
+        for shift in (0.0, 0.01, -0.01, 0.02, -0.02, 0.03, -0.03):
+            if abs(shift) > reach:
+                continue
+            point = np.array([*(center + shift * v), z_grasp])
+            cost = abs(deg) / 10 + abs(shift) / 0.01
+            candidates.append((cost, yaw, width, shift, point))
+    if not candidates:
+        raise UnsupportedTaskError(f"{obj!r} is too wide for a top-down grasp")
+    best: tuple[GraspChoice, float] | None = None
+    for _, yaw, width, shift, point in sorted(candidates, key=lambda c: c[0]):
+        c = GraspChoice(_wrap_half_turn(yaw - math.pi / 2) + math.pi / 2, width, shift,
+                        _hand_clearance(scene, obj, point, yaw, obstacles))
+        if c.clearance >= CLEAR_OK:
+            return _same_side(c, yaw)
+        if best is None or c.clearance > best[0].clearance:
+            best = (c, yaw)
+    return _same_side(*best)
+
+
+def _same_side(c: GraspChoice, yaw: float) -> GraspChoice:
+    """Flip the shift's sign if wrapping the yaw by a half turn flipped the across axis."""
+    if math.cos(c.yaw - yaw) < 0:
+        return dataclasses.replace(c, shift=-c.shift)
+    return c
 
 
 def graspable_width(scene: Scene, obj: str) -> float:
-    return _grasp_frame(scene, obj)[2]
+    return float(_object_widths(scene, obj)[1][0])
 
 
 def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarray],
@@ -284,20 +412,23 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
     """
     scene, p = ctx.scene, ctx.params
     for attempt in range(retries + 1):
-        yaw, close_axis, width = _grasp_frame(scene, obj)
-        rot = down_mat(yaw)
-        along = np.array([-close_axis[1], close_axis[0], 0.0])
-        # Horizontal grasp offset; along the closing axis it must not land a finger on the object.
-        s = p.noise.grasp_offset_m
-        margin = max(0.0, (FINGER_GAP - width) / 2 - 0.003)
-        o_close = float(np.clip(p.rng.normal(0, s), -margin, margin)) if s > 0 else 0.0
-        o_along = float(np.clip(p.rng.normal(0, s), -2 * s, 2 * s)) if s > 0 else 0.0
         local = scene.local_box(obj)
         box = scene.world_box(obj)
         height = box.size[2]
         # Grasp mid-height, but high enough on tall objects to keep the palm clear of the top.
         z_rel = max(FINGERTIP_BELOW_SITE + 0.001, min(height / 2, 0.04), height - FINGER_DEPTH)
-        body0, mat0 = scene.body_pose(obj)
+        grasp = choose_grasp(scene, obj, box.lo[2] + z_rel)
+        if grasp.clearance < CLEAR_OK:
+            ctx.failures.append(f"grasp of {obj} has only {grasp.clearance:.3f} m clearance")
+        yaw, width = grasp.yaw, grasp.width
+        rot = down_mat(yaw)
+        close_axis = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+        along = np.array([-close_axis[1], close_axis[0], 0.0])
+        # Horizontal grasp offset; along the closing axis it must not land a finger on the object.
+        s = p.noise.grasp_offset_m
+        margin = max(0.0, (FINGER_GAP - width) / 2 - 0.003)
+        o_close = float(np.clip(p.rng.normal(0, s), -margin, margin)) if s > 0 else 0.0
+        o_along = grasp.shift + (float(np.clip(p.rng.normal(0, s), -2 * s, 2 * s)) if s > 0 else 0.0)
         center_local = local.center.copy()
 
         def grasp_point(center_local=center_local, o_close=o_close, o_along=o_along,
@@ -340,6 +471,7 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
         yield Phase("regrasp_open", lambda u=up, r=rot: (u, r), GRIP_OPEN, tol=0.0,
                     min_steps=6, max_steps=6)
     else:
+        ctx.failures.append(f"gave up on {obj} after {retries + 1} grasps")
         return
     # Measured hang: the object may have slipped a little in the fingers.
     hang = scene.eef_pos()[2] - scene.world_box(obj).lo[2]
@@ -351,8 +483,14 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
     pre_place = release + p.approach_offset(horizontal_only=True)
     yield Phase("transit", lambda: (np.array([pre_place[0], pre_place[1], carry_z]), rot),
                 GRIP_CLOSE, tol=0.015, max_steps=90)
-    yield Phase("lower", lambda: (place(hang), rot), GRIP_CLOSE, tol=0.01, speed=0.6,
-                align_xy=0.02, max_steps=50)
+    # Keep the palm (much wider than a basket) above the rim; the object hangs below it.
+    lowest_grip_z = rim_z - HAND_BOTTOM + 0.01
+
+    def lowered():
+        t = place(hang)
+        return np.array([t[0], t[1], max(t[2], lowest_grip_z)]), rot
+
+    yield Phase("lower", lowered, GRIP_CLOSE, tol=0.01, speed=0.6, align_xy=0.02, max_steps=50)
     here = scene.eef_pos()
     yield Phase("release", lambda: (here, rot), GRIP_OPEN, tol=0.0, min_steps=6, max_steps=6)
     yield Phase("retreat", lambda: (here + np.array([0, 0, 0.08]), rot), GRIP_OPEN, tol=0.02,
