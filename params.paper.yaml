@@ -21,6 +21,7 @@ demos:                        # stage `demos`: scripted privileged demonstrator
   episodes_per_task: 50       # as many as LIBERO's official demos per task
   max_attempts_per_task: 100
   max_steps: 600              # libero_10 tasks are long-horizon
+  post_success_steps: 30      # keep recording after success (release, retreat)
   workers: 16                 # one simulator per core
   seed: 0
   noise:                      # seeded variation between demos of a task

@@ -21,6 +21,7 @@ demos:                        # stage `demos`: scripted privileged demonstrator
   episodes_per_task: 4        # successful episodes kept per task
   max_attempts_per_task: 12
   max_steps: 400              # step limit of one attempt (after settling)
+  post_success_steps: 30      # keep recording after success (release, retreat)
   workers: 2                  # worker processes, one simulator each
   seed: 0
   noise:                      # seeded variation between demos of a task

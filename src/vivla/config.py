@@ -84,6 +84,9 @@ class DemosParams(StrictModel):
     max_attempts_per_task: PosInt = Field(
         default=12, description="Give up on a task after this many attempts.")
     max_steps: PosInt = Field(default=400, description="Step limit of one attempt.")
+    post_success_steps: Annotated[int, Field(ge=0)] = Field(
+        default=30, description="Steps recorded after LIBERO's first success (release, retreat); "
+        "the goal must still hold at the end.")
     workers: PosInt = Field(default=2, description="Worker processes (one simulator each).")
     seed: int = Field(default=0, description="Seed of the demonstrator's noise.")
     noise: DemoNoiseParams = DemoNoiseParams()

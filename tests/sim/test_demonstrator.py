@@ -36,6 +36,20 @@ def test_demo_succeeds_with_expected_shapes(env):
     assert r.seconds > 0
 
 
+def test_recording_continues_after_success_through_the_release(env):
+    from vivla.sim.demonstrator import ScriptedDemonstrator, run_demo
+
+    first = run_demo(env, ScriptedDemonstrator(env, rng=np.random.default_rng(1)),
+                     init_state_index=1, seed=1, max_steps=280)
+    longer = run_demo(env, ScriptedDemonstrator(env, rng=np.random.default_rng(1)),
+                      init_state_index=1, seed=1, max_steps=280, post_success_steps=30)
+    assert first.success and longer.success and env.check_success()
+    # Same trajectory up to the first success (deterministic), then up to 30 more steps.
+    assert first.steps < longer.steps <= first.steps + 30
+    np.testing.assert_array_equal(longer.actions[:first.steps], first.actions)
+    assert longer.actions[-1, 6] == -1.0  # the gripper was opened: the object was released
+
+
 def test_unsupported_goal_names_the_predicate(env, monkeypatch):
     from vivla.sim.demonstrator import ScriptedDemonstrator, UnsupportedTaskError
 

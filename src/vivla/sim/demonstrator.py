@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from vivla.config import DemoNoiseParams
 from vivla.sim.env import LiberoEnv
 
 # LIBERO's default OSC_POSE controller: |action| = 1 means 5 cm / 0.5 rad per step.
@@ -42,14 +43,8 @@ class UnsupportedTaskError(ValueError):
     """The BDDL goal has a predicate (or object) this demonstrator cannot plan."""
 
 
-@dataclass(frozen=True)
-class DemoNoise:
-    """Seeded perturbations so that no two demos are the same trajectory."""
-
-    approach_offset_m: float = 0.01   # std of offset of pre-grasp / pre-place waypoints
-    grasp_offset_m: float = 0.004     # std of horizontal grasp-point offset
-    speed_scale: float = 0.15         # speed multiplied by 1+U(-s,s) per episode
-    action_noise: float = 0.0         # std of gaussian noise on arm actions each step
+# The demonstrator's noise knobs are the validated params model itself (params.yaml demos.noise).
+DemoNoise = DemoNoiseParams
 
 
 # ----------------------------------------------------------------------------------------
@@ -572,10 +567,10 @@ class ScriptedDemonstrator:
     ROT_GAIN = 1.5
     ROT_TOL = 0.08   # rad, orientation must be this close before a phase finishes
 
-    def __init__(self, env: LiberoEnv, noise: DemoNoise = DemoNoise(),
+    def __init__(self, env: LiberoEnv, noise: DemoNoise | None = None,
                  rng: np.random.Generator | None = None):
         self.env = env
-        self.noise = noise
+        self.noise = noise if noise is not None else DemoNoise()
         self.rng = rng if rng is not None else np.random.default_rng()
         self._phases: Iterator[Phase] | None = None
         self._phase: Phase | None = None
@@ -681,8 +676,14 @@ class DemoResult:
 
 
 def run_demo(env: LiberoEnv, demonstrator: ScriptedDemonstrator, init_state_index: int,
-             seed: int, max_steps: int, settle_steps: int = 10) -> DemoResult:
+             seed: int, max_steps: int, settle_steps: int = 10,
+             post_success_steps: int = 0) -> DemoResult:
     """Reset to a LIBERO init state and run the demonstrator until success or ``max_steps``.
+
+    LIBERO's success usually fires while the object is still held (its centre is
+    already inside the target region), so with ``post_success_steps > 0`` the
+    plan goes on (release, retreat) for at most that many steps and the episode
+    counts as a success only if the goal still holds at its end.
 
     The demonstrator's perturbations come from its own generator (``rng`` at
     construction), not from ``seed``, which seeds the environment.
@@ -693,14 +694,20 @@ def run_demo(env: LiberoEnv, demonstrator: ScriptedDemonstrator, init_state_inde
     frames: dict[str, list[np.ndarray]] = {cam: [] for cam in obs["images"]}
     states, actions = [], []
     success = False
-    for _ in range(max_steps):
+    succeeded_at = None
+    for _ in range(max_steps + post_success_steps):
+        if succeeded_at is None and len(actions) >= max_steps:
+            break
         action = demonstrator.act()
         for cam, img in obs["images"].items():
             frames[cam].append(img)
         states.append(obs["state"])
         actions.append(action)
         obs, success = env.step(action)
-        if success:
+        if success and succeeded_at is None:
+            succeeded_at = len(actions)
+        if succeeded_at is not None and (
+                demonstrator.done or len(actions) - succeeded_at >= post_success_steps):
             break
     steps = len(actions)
     h = w = env.spec.image_size

@@ -22,7 +22,7 @@ import numpy as np
 from tqdm import tqdm
 
 from vivla.atomic import write_json_atomic, write_text_atomic
-from vivla.config import Params, params_hash
+from vivla.config import DemoNoiseParams, Params, params_hash
 from vivla.data import schema
 from vivla.data.contact_sheet import contact_sheet
 from vivla.data.episode import Episode
@@ -40,7 +40,8 @@ class TaskJob:
     max_steps: int
     settle_steps: int
     seed: int
-    noise: dict[str, float]
+    noise: DemoNoiseParams
+    post_success_steps: int
     store: str
     fps: float
 
@@ -69,7 +70,7 @@ def attempt_key(robot: str, suite: str, task: int, attempt: int) -> str:
 
 def record_task(job: TaskJob) -> list[AttemptRecord]:
     """Worker entry point: attempts for one task until enough successes."""
-    from vivla.sim.demonstrator import DemoNoise, ScriptedDemonstrator, run_demo
+    from vivla.sim.demonstrator import ScriptedDemonstrator, run_demo
     from vivla.sim.workers import cached_env
 
     writer = EpisodeStoreWriter(job.store, fps=job.fps, robot_type=job.spec.robot)
@@ -93,9 +94,10 @@ def record_task(job: TaskJob) -> list[AttemptRecord]:
             env = cached_env(job.spec)
         seed = attempt_seed(job.seed, suite, task, k)
         init_index = k % N_INIT_STATES
-        demo = ScriptedDemonstrator(env, DemoNoise(**job.noise), np.random.default_rng(seed))
+        demo = ScriptedDemonstrator(env, job.noise, np.random.default_rng(seed))
         result = run_demo(env, demo, init_state_index=init_index, seed=seed,
-                          max_steps=job.max_steps, settle_steps=job.settle_steps)
+                          max_steps=job.max_steps, settle_steps=job.settle_steps,
+                          post_success_steps=job.post_success_steps)
         rec = AttemptRecord(key, suite, task, k, init_index, seed, bool(result.success),
                             int(result.steps), float(result.seconds))
         if result.success:
@@ -121,7 +123,8 @@ def demo_jobs(params: Params, root: Path) -> list[TaskJob]:
         TaskJob(spec=EnvSpec.from_params(params.sim, suite, t, d.robot), episodes=d.episodes_per_task,
                 max_attempts=d.max_attempts_per_task, max_steps=d.max_steps,
                 settle_steps=params.sim.settle_steps, seed=d.seed,
-                noise=d.noise.model_dump(), store=str(root / d.output),
+                noise=d.noise, post_success_steps=d.post_success_steps,
+                store=str(root / d.output),
                 fps=float(params.sim.control_freq))
         for suite in d.suites for t in tasks
     ]
