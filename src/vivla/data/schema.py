@@ -10,10 +10,13 @@ dataset folder:
     data/chunk-000/file-000.parquet                  one row per frame
 
 Frames are stored as image columns (PNG bytes in an Arrow struct
-``{bytes, path}``, the Hugging Face ``datasets.Image`` encoding), not as MP4:
-our frames are small (128 px), PNG is lossless (a stored frame reads back
-bit-exact, which the tokenizer's reconstruction targets rely on) and a frame
-at any index decodes without seeking through a video stream. The extra columns
+``{bytes, path}``, the Hugging Face ``datasets.Image`` encoding), not as MP4.
+Measured on the tiny demos (``bench/frame_storage.py``, 128 px): PNG takes
+22.6 kB and 0.52 ms to read one frame at a random index, bit-exact; H.264
+(crf 18) takes 0.86 kB but 3.4 ms per random read (seek to the key frame and
+decode on) and is lossy (mean abs error 2.5 levels). Random frame pairs are
+what the tokenizer reads, and its reconstruction targets should be exact, so
+PNG wins at this size; at the paper scale video would cut storage ~26x. The extra columns
 ViVLA needs (embodiment, suite, LIBERO task index, split, ...) live in the
 episodes table, prefixed ``vivla/``.
 """

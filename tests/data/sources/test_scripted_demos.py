@@ -37,6 +37,7 @@ def test_demos_stage_writes_a_store_of_successful_episodes_and_metrics(tmp_path)
     assert on_disk["tasks"]["libero_object/0"]["successes"] == 1
     assert on_disk == json.loads(json.dumps(metrics))
     assert 0 < metrics["success_rate"] <= 1 and metrics["seconds_per_episode"] > 0
+    assert len(metrics["failed_attempts"]) == metrics["attempts"] - metrics["episodes_kept"]
     assert (tmp_path / "mlruns.db").exists()
     assert (tmp_path / "reports/demos_contact_sheet.png").stat().st_size > 0
 

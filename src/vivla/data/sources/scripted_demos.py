@@ -159,6 +159,10 @@ def summarize(records: list[AttemptRecord], workers: int, wall_seconds: float,
         "wall_seconds_per_attempt": wall_seconds / max(n, 1),
         "workers": workers,
         "store_bytes_per_episode": store_summary["bytes_per_episode"],
+        # Which attempts failed, to reproduce them (same key -> same seed and init state).
+        "failed_attempts": [{"key": r.key, "init_state_index": r.init_state_index,
+                             "seed": r.seed, "steps": r.steps}
+                            for r in sorted(records, key=lambda r: r.key) if not r.success],
     }
 
 
