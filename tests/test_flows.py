@@ -9,6 +9,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+# The temporary Prefect server logs its shutdown at exit, after pytest closed the
+# captured stream ("I/O operation on closed file"); keep its console to warnings.
+os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
 
 from flows.reproduce import dvc_stage_graph, reproduce, stage_order  # noqa: E402
 
