@@ -134,25 +134,27 @@ def test_episode_with_inconsistent_lengths_is_refused(tmp_path, episodes):
 
 # ---- corrupted stores: the error names the file and the field --------------------------------
 
-def test_missing_info_field(tmp_path, episodes):
-    root = tmp_path / "store"
-    write(root, episodes)
+def _edit_info(root, edit):
     info_path = root / schema.INFO_PATH
     info = json.loads(info_path.read_text())
-    del info["fps"]
+    edit(info)
     info_path.write_text(json.dumps(info))
-    with pytest.raises(StoreError, match=r"meta/info.json: field 'fps' is missing"):
-        EpisodeStore(root)
 
 
-def test_wrong_codebase_version(tmp_path, episodes):
+@pytest.mark.parametrize("edit, message", [
+    (lambda info: info.pop("fps"), r"meta/info.json: field 'fps' is missing"),
+    (lambda info: info.update(codebase_version="v2.1"), r"field 'codebase_version' is 'v2.1'"),
+    (lambda info: info.update(fps=-1), r"field 'fps' must be a positive number"),
+    (lambda info: info.update(total_frames=22),
+     r"field 'total_frames' is 22 but the episodes hold 21"),
+    (lambda info: info["features"]["action"].update(dtype="complex"),
+     r"field 'features.action'"),
+])
+def test_bad_info_json(tmp_path, episodes, edit, message):
     root = tmp_path / "store"
     write(root, episodes)
-    info_path = root / schema.INFO_PATH
-    info = json.loads(info_path.read_text())
-    info["codebase_version"] = "v2.1"
-    info_path.write_text(json.dumps(info))
-    with pytest.raises(StoreError, match="field 'codebase_version' is 'v2.1'"):
+    _edit_info(root, edit)
+    with pytest.raises(StoreError, match=message):
         EpisodeStore(root)
 
 
@@ -184,17 +186,6 @@ def test_missing_episode_column(tmp_path, episodes):
     path = root / schema.EPISODES_PATH.format(chunk_index=0, file_index=0)
     pq.write_table(pq.read_table(path).drop(["vivla/embodiment"]), path)
     with pytest.raises(StoreError, match=r"episodes/chunk-000/file-000.parquet: field 'vivla/embodiment' is missing"):
-        EpisodeStore(root)
-
-
-def test_lengths_that_disagree(tmp_path, episodes):
-    root = tmp_path / "store"
-    write(root, episodes)
-    info_path = root / schema.INFO_PATH
-    info = json.loads(info_path.read_text())
-    info["total_frames"] = 22
-    info_path.write_text(json.dumps(info))
-    with pytest.raises(StoreError, match="field 'total_frames' is 22 but the episodes hold 21"):
         EpisodeStore(root)
 
 

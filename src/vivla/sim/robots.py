@@ -20,44 +20,40 @@ from robosuite.robots.single_arm import SingleArm
 _UR5E_HOME = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
 
 
+# Base offsets per arena, as in LIBERO's two Panda variants.
+_ARENA_OFFSETS = {
+    "bins": (-0.5, -0.1, 0),
+    "empty": (-0.6, 0, 0),
+    "table": lambda table_length: (-0.16 - table_length / 2, 0, 0),
+}
+
+
 class MountedUR5e(UR5e):
     """UR5e on a mount at a LIBERO table (the Panda's ``MountedPanda`` offsets)."""
 
-    @property
-    def init_qpos(self):
-        return _UR5E_HOME
+    init_qpos = _UR5E_HOME
 
     @property
     def base_xpos_offset(self):
-        return {
-            "bins": (-0.5, -0.1, 0),
-            "empty": (-0.6, 0, 0),
-            "table": lambda table_length: (-0.16 - table_length / 2, 0, 0),
-            "study_table": lambda table_length: (-0.25 - table_length / 2, 0, 0),
-            "kitchen_table": lambda table_length: (-0.16 - table_length / 2, 0, 0),
-        }
+        return {**_ARENA_OFFSETS,
+                "study_table": lambda table_length: (-0.25 - table_length / 2, 0, 0),
+                "kitchen_table": lambda table_length: (-0.16 - table_length / 2, 0, 0)}
 
 
 class OnTheGroundUR5e(UR5e):
     """UR5e standing on the floor (LIBERO-Object's floor scenes), no mount."""
+
+    init_qpos = _UR5E_HOME
 
     @property
     def default_mount(self):
         return None
 
     @property
-    def init_qpos(self):
-        return _UR5E_HOME
-
-    @property
     def base_xpos_offset(self):
-        return {
-            "bins": (-0.5, -0.1, 0),
-            "empty": (-0.6, 0, 0),
-            "table": lambda table_length: (-0.16 - table_length / 2, 0, 0),
-            "coffee_table": lambda table_length: (-0.16 - table_length / 2, 0, 0.41),
-            "living_room_table": lambda table_length: (-0.16 - table_length / 2, 0, 0.42),
-        }
+        return {**_ARENA_OFFSETS,
+                "coffee_table": lambda table_length: (-0.16 - table_length / 2, 0, 0.41),
+                "living_room_table": lambda table_length: (-0.16 - table_length / 2, 0, 0.42)}
 
 
 ROBOT_CLASS_MAPPING.update({"MountedUR5e": SingleArm, "OnTheGroundUR5e": SingleArm})
