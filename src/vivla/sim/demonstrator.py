@@ -70,8 +70,9 @@ class Box:
 class Scene:
     """Reads poses from the live simulator.
 
-    robosuite rebuilds the MuJoCo model on every reset, so a Scene must be made
-    after ``env.reset`` and not kept across episodes.
+    With ``sim.hard_reset`` robosuite rebuilds the MuJoCo model on every
+    reset, so a Scene must be made after ``env.reset`` and not kept across
+    episodes.
     """
 
     def __init__(self, env: LiberoEnv):
