@@ -28,7 +28,8 @@ def main() -> None:
     for workers in args.workers:
         with tempfile.TemporaryDirectory() as tmp:
             params = load_params(args.params, [
-                f"demos.tasks={args.tasks}", f"demos.episodes_per_task={args.episodes}",
+                "demos.suites=[libero_object]", f"demos.tasks={args.tasks}",
+                f"demos.robots=[{{robot: Panda, episodes_per_task: {args.episodes}}}]",
                 f"demos.max_attempts_per_task={args.episodes}", f"demos.workers={workers}",
                 "tracking.enabled=false"])
             m = run_demos(params, Path(tmp))

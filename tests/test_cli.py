@@ -18,10 +18,11 @@ def test_help_lists_the_stages():
 
 def test_params_typo_exits_2_with_the_key(tmp_path, capsys):
     bad = tmp_path / "p.yaml"
-    bad.write_text("demos:\n  episode_per_task: 2\n")
+    bad.write_text("demos:\n  max_attempt_per_task: 2\n")
     assert main(["params", "check", str(bad)]) == 2
     err = capsys.readouterr().err
-    assert "unknown key 'demos.episode_per_task'" in err and "demos.episodes_per_task" in err
+    assert "unknown key 'demos.max_attempt_per_task'" in err
+    assert "demos.max_attempts_per_task" in err
 
 
 def test_stage_with_invalid_params_does_not_run(tmp_path, capsys):

@@ -10,7 +10,8 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_default_params_file_is_tiny_scale_and_valid():
     params = load_params(ROOT / "params.yaml")
     assert params.scale == "tiny"
-    assert params.demos.suites == ["libero_object"]
+    assert len(params.demos.suites) == 4  # every suite, few episodes: the pipeline's tiny data
+    assert [r.robot for r in params.demos.robots] == ["Panda", "UR5e"]
 
 
 def test_paper_params_file_validates_with_the_same_models():
@@ -29,24 +30,24 @@ def _write(tmp_path, text):
 
 
 def test_typo_names_the_key_the_allowed_keys_and_the_closest_match(tmp_path):
-    path = _write(tmp_path, "demos:\n  episodes_per_tsk: 3\n")
+    path = _write(tmp_path, "demos:\n  max_attempts_per_tsk: 3\n")
     with pytest.raises(ParamsError) as err:
         load_params(path)
     msg = str(err.value)
     assert str(path) in msg
-    assert "unknown key 'demos.episodes_per_tsk'" in msg
-    assert "did you mean 'demos.episodes_per_task'" in msg
+    assert "unknown key 'demos.max_attempts_per_tsk'" in msg
+    assert "did you mean 'demos.max_attempts_per_task'" in msg
     assert "allowed keys here:" in msg and "workers" in msg
 
 
 def test_wrong_type_and_out_of_range_and_bad_choice(tmp_path):
-    path = _write(tmp_path, "sim:\n  image_size: big\ndemos:\n  workers: 0\n  robot: Kuka\n")
+    path = _write(tmp_path, "sim:\n  image_size: big\ndemos:\n  workers: 0\n  robots: [{robot: Kuka}]\n")
     with pytest.raises(ParamsError) as err:
         load_params(path)
     msg = str(err.value)
     assert "'sim.image_size'" in msg and "'big'" in msg
     assert "'demos.workers'" in msg and "greater than or equal to 1" in msg
-    assert "'demos.robot'" in msg and "'Panda' or 'UR5e'" in msg
+    assert "'demos.robots.0.robot'" in msg and "'Panda' or 'UR5e'" in msg
 
 
 def test_unknown_top_level_section(tmp_path):
@@ -74,3 +75,17 @@ def test_params_hash_is_stable_and_sensitive():
     a, b = parse_params({}), parse_params({"demos": {"seed": 1}})
     assert params_hash(a.demos) == params_hash(parse_params({}).demos)
     assert params_hash(a.demos) != params_hash(b.demos)
+
+
+def test_split_and_robots_are_validated(tmp_path):
+    path = _write(tmp_path, "split:\n  unseen: {libero_goal: [3, 3]}\n"
+                  "demos:\n  robots: [{robot: Panda}, {robot: Panda}]\n")
+    with pytest.raises(ParamsError) as err:
+        load_params(path)
+    msg = str(err.value)
+    assert "'split.unseen'" in msg and "libero_goal must be unique" in msg
+    assert "'demos.robots'" in msg and "each robot may appear once" in msg
+    split = load_params(ROOT / "params.yaml").split
+    assert all(len(v) == 2 for v in split.unseen.values()) and len(split.unseen) == 4
+    assert split.is_unseen("libero_goal", 8) and not split.is_unseen("libero_goal", 0)
+    assert not split.is_unseen(None, None)

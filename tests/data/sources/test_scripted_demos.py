@@ -1,6 +1,7 @@
 """The `demos` stage end to end on one task, and its resume after an interruption."""
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -11,9 +12,9 @@ from vivla.data.store import EpisodeStore, EpisodeStoreWriter
 pytestmark = pytest.mark.sim
 
 
-def _params_file(tmp_path, **demos):
-    cfg = {"tasks": [0], "episodes_per_task": 1, "max_attempts_per_task": 2, "workers": 1,
-           "output": "data/demos", **demos}
+def _params_file(tmp_path, episodes=1, **demos):
+    cfg = {"tasks": [0], "robots": [{"robot": "Panda", "episodes_per_task": episodes}],
+           "max_attempts_per_task": 2, "workers": 1, "output": "data/demos", **demos}
     lines = ["sim:", "  image_size: 32", "demos:"]
     lines += [f"  {k}: {json.dumps(v)}" for k, v in cfg.items()]
     lines += ["tracking:", "  tracking_uri: sqlite:///mlruns.db"]
@@ -34,7 +35,8 @@ def test_demos_stage_writes_a_store_of_successful_episodes_and_metrics(tmp_path)
     assert ep.frames["observation.images.agentview"].shape[1:] == (32, 32, 3)
     assert ep.action.shape == (ep.length, 7) and ep.state.shape == (ep.length, 8)
     on_disk = json.loads((tmp_path / "metrics/demos.json").read_text())
-    assert on_disk["tasks"]["libero_object/0"]["successes"] == 1
+    assert on_disk["tasks"]["Panda"]["libero_object/0"]["successes"] == 1
+    assert on_disk["suites"]["Panda"]["libero_object"]["successes"] == 1
     assert on_disk == json.loads(json.dumps(metrics))
     assert 0 < metrics["success_rate"] <= 1 and metrics["seconds_per_episode"] > 0
     assert len(metrics["failed_attempts"]) == metrics["attempts"] - metrics["episodes_kept"]
@@ -43,7 +45,7 @@ def test_demos_stage_writes_a_store_of_successful_episodes_and_metrics(tmp_path)
 
 
 def test_interrupted_demos_resume_without_redoing_attempts(tmp_path, monkeypatch):
-    params = _params_file(tmp_path, episodes_per_task=2, max_attempts_per_task=3)
+    params = _params_file(tmp_path, episodes=2, max_attempts_per_task=3)
 
     def crash(self):
         raise KeyboardInterrupt("killed before the store was written")
@@ -77,3 +79,55 @@ def scripted_demos_run_demo():
 def test_attempt_seeds_differ_per_task_and_attempt():
     seeds = {scripted_demos.attempt_seed(0, "libero_object", t, k) for t in range(10) for k in range(5)}
     assert len(seeds) == 50
+
+
+def test_a_simulator_error_fails_one_attempt_not_the_stage(tmp_path, monkeypatch):
+    from vivla.sim import demonstrator
+
+    real_run_demo = demonstrator.run_demo
+    calls = []
+
+    def flaky(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 1:
+            raise RuntimeError("mujoco: simulation unstable")
+        return real_run_demo(*args, **kwargs)
+
+    monkeypatch.setattr("vivla.sim.demonstrator.run_demo", flaky)
+    metrics = run_stage("demos", _params_file(tmp_path, max_attempts_per_task=3), [], tmp_path)
+    assert metrics["attempts"] >= 2 and metrics["episodes_kept"] == 1
+    failed = metrics["failed_attempts"][0]
+    assert failed["key"].endswith("a000")
+    assert failed["error"] == "RuntimeError: mujoco: simulation unstable"
+
+
+def test_an_unsupported_task_stops_its_attempts_with_the_reason(tmp_path, monkeypatch):
+    from vivla.sim.demonstrator import UnsupportedTaskError
+
+    def unsupported(*args, **kwargs):
+        raise UnsupportedTaskError("goal predicate 'fold' is not supported")
+
+    monkeypatch.setattr("vivla.sim.demonstrator.run_demo", unsupported)
+    with pytest.raises(scripted_demos.DemosError, match="none of 1 attempts.*'fold'"):
+        run_stage("demos", _params_file(tmp_path, max_attempts_per_task=5), [], tmp_path)
+    records = list((tmp_path / "data/demos.partial/attempts").glob("*.json"))
+    assert len(records) == 1 and "'fold'" in json.loads(records[0].read_text())["error"]
+    assert not (tmp_path / "data/demos").exists()
+    summary = scripted_demos.summarize(
+        [scripted_demos.AttemptRecord(**json.loads(records[0].read_text()))], 1, 1.0,
+        {"episodes": 0, "frames": 0, "bytes_per_episode": 0})
+    assert summary["tasks_below_0.9"] == ["Panda/libero_object/0"]
+
+
+def test_jobs_cover_every_robot_and_task_longest_suite_first():
+    from vivla.config import parse_params
+
+    params = parse_params({"demos": {"suites": ["libero_object", "libero_10"], "tasks": [0, 1],
+                                     "robots": [{"robot": "Panda"},
+                                                {"robot": "UR5e", "role": "expert"}]}})
+    jobs = scripted_demos.demo_jobs(params, Path("/tmp/x"))
+    assert len(jobs) == 8
+    assert {(j.spec.robot, j.role) for j in jobs} == {("Panda", "agent"), ("UR5e", "expert")}
+    assert [j.spec.suite for j in jobs[:4]] == ["libero_10"] * 4
+    assert {j.max_steps for j in jobs if j.spec.suite == "libero_10"} == {600}
+    assert {j.max_steps for j in jobs if j.spec.suite == "libero_object"} == {400}

@@ -1,6 +1,6 @@
 """Stage ``demos``: record successful scripted demonstrations into an episode store.
 
-One job per (suite, task) runs in a worker process with one environment; it
+One job per (robot, suite, task) runs in a worker process with one environment; it
 makes attempts from LIBERO's init states (attempt k starts from init state
 k mod 50, with its own seed for the demonstrator's noise) until it has
 ``episodes_per_task`` successes or ``max_attempts_per_task`` attempts. Every
@@ -32,9 +32,14 @@ from vivla.sim.env import EnvSpec
 N_INIT_STATES = 50
 
 
+class DemosError(RuntimeError):
+    """The stage could not record any episode."""
+
+
 @dataclass(frozen=True)
 class TaskJob:
     spec: EnvSpec
+    role: str
     episodes: int
     max_attempts: int
     max_steps: int
@@ -49,6 +54,7 @@ class TaskJob:
 @dataclass
 class AttemptRecord:
     key: str
+    robot: str
     suite: str
     task_index: int
     attempt: int
@@ -60,8 +66,10 @@ class AttemptRecord:
     error: str = ""
 
 
-def attempt_seed(base: int, suite: str, task: int, attempt: int) -> int:
-    return zlib.crc32(f"{base}/{suite}/{task}/{attempt}".encode())
+def attempt_seed(base: int, suite: str, task: int, attempt: int, robot: str = "Panda") -> int:
+    # The Panda keeps the seeds it had before other robots existed (same demos on rerun).
+    tag = "" if robot == "Panda" else f"/{robot}"
+    return zlib.crc32(f"{base}/{suite}/{task}/{attempt}{tag}".encode())
 
 
 def attempt_key(robot: str, suite: str, task: int, attempt: int) -> str:
@@ -70,8 +78,8 @@ def attempt_key(robot: str, suite: str, task: int, attempt: int) -> str:
 
 def record_task(job: TaskJob) -> list[AttemptRecord]:
     """Worker entry point: attempts for one task until enough successes."""
-    from vivla.sim.demonstrator import ScriptedDemonstrator, run_demo
-    from vivla.sim.workers import cached_env
+    from vivla.sim.demonstrator import ScriptedDemonstrator, UnsupportedTaskError, run_demo
+    from vivla.sim.env import LiberoEnv
 
     writer = EpisodeStoreWriter(job.store, fps=job.fps, robot_type=job.spec.robot)
     records_dir = writer.partial / "attempts"
@@ -89,68 +97,103 @@ def record_task(job: TaskJob) -> list[AttemptRecord]:
             if not rec.success or writer.has(key):
                 records.append(rec)
                 successes += rec.success
+                if rec.error.startswith("unsupported task"):
+                    break
                 continue
-        if env is None:
-            env = cached_env(job.spec)
-        seed = attempt_seed(job.seed, suite, task, k)
+        if env is None:  # built lazily: a fully resumed task needs no simulator
+            env = LiberoEnv(job.spec)
+        seed = attempt_seed(job.seed, suite, task, k, job.spec.robot)
         init_index = k % N_INIT_STATES
         demo = ScriptedDemonstrator(env, job.noise, np.random.default_rng(seed))
-        result = run_demo(env, demo, init_state_index=init_index, seed=seed,
-                          max_steps=job.max_steps, settle_steps=job.settle_steps,
-                          post_success_steps=job.post_success_steps)
-        rec = AttemptRecord(key, suite, task, k, init_index, seed, bool(result.success),
-                            int(result.steps), float(result.seconds))
+        try:
+            result = run_demo(env, demo, init_state_index=init_index, seed=seed,
+                              max_steps=job.max_steps, settle_steps=job.settle_steps,
+                              post_success_steps=job.post_success_steps)
+        except UnsupportedTaskError as err:  # no attempt of this task can succeed
+            rec = AttemptRecord(key, job.spec.robot, suite, task, k, init_index, seed, False, 0,
+                                0.0, error=f"unsupported task: {err}")
+            write_json_atomic(rec_path, asdict(rec))
+            records.append(rec)
+            break
+        except Exception as err:  # a simulator error fails this attempt, not the stage
+            rec = AttemptRecord(key, job.spec.robot, suite, task, k, init_index, seed, False, 0,
+                                0.0, error=f"{type(err).__name__}: {err}")
+            write_json_atomic(rec_path, asdict(rec))
+            records.append(rec)
+            env.close()
+            env = None
+            continue
+        rec = AttemptRecord(key, job.spec.robot, suite, task, k, init_index, seed,
+                            bool(result.success), int(result.steps), float(result.seconds))
         if result.success:
             episode = Episode(
                 task=env.task.language,
                 frames={schema.CAMERA_FEATURES[c]: result.frames[c] for c in job.spec.cameras},
                 state=np.asarray(result.states, dtype=np.float32),
                 action=np.asarray(result.actions, dtype=np.float32),
-                embodiment=job.spec.robot, role="agent", suite=suite, suite_task_index=task,
+                embodiment=job.spec.robot, role=job.role, suite=suite, suite_task_index=task,
                 split="train", success=True, init_state_index=init_index, source="scripted",
                 seed=seed)
             writer.add(episode, key)
             successes += 1
         write_json_atomic(rec_path, asdict(rec))
         records.append(rec)
+    if env is not None:  # one task per job: do not keep 40 simulators alive in a worker
+        env.close()
     return records
 
 
 def demo_jobs(params: Params, root: Path) -> list[TaskJob]:
     d = params.demos
     tasks = d.tasks if d.tasks is not None else list(range(10))
-    return [
-        TaskJob(spec=EnvSpec.from_params(params.sim, suite, t, d.robot), episodes=d.episodes_per_task,
-                max_attempts=d.max_attempts_per_task, max_steps=d.max_steps,
-                settle_steps=params.sim.settle_steps, seed=d.seed,
-                noise=d.noise, post_success_steps=d.post_success_steps,
-                store=str(root / d.output),
-                fps=float(params.sim.control_freq))
-        for suite in d.suites for t in tasks
+    jobs = [
+        TaskJob(spec=EnvSpec.from_params(params.sim, suite, t, r.robot), role=r.role,
+                episodes=r.episodes_per_task, max_attempts=d.max_attempts_per_task,
+                max_steps=d.max_steps_for(suite), settle_steps=params.sim.settle_steps,
+                seed=d.seed, noise=d.noise, post_success_steps=d.post_success_steps,
+                store=str(root / d.output), fps=float(params.sim.control_freq))
+        for r in d.robots for suite in d.suites for t in tasks
     ]
+    # Longest first (libero_10 chains several skills) so no worker idles at the end.
+    return sorted(jobs, key=lambda j: j.spec.suite != "libero_10")
+
+
+def store_robot_type(params: Params) -> str:
+    return "+".join(r.robot for r in params.demos.robots)
+
+
+def _rates(records: list[AttemptRecord]) -> dict[str, Any]:
+    n = len(records)
+    ok = sum(r.success for r in records)
+    return {"attempts": n, "successes": ok, "success_rate": ok / max(n, 1),
+            "mean_steps": float(np.mean([r.steps for r in records])) if n else 0.0,
+            "seconds_per_episode": float(np.mean([r.seconds for r in records])) if n else 0.0}
+
+
+def _group(records: list[AttemptRecord], key) -> dict[str, list[AttemptRecord]]:
+    out: dict[str, list[AttemptRecord]] = {}
+    for r in sorted(records, key=lambda r: (r.robot, r.suite, r.task_index, r.attempt)):
+        out.setdefault(key(r), []).append(r)
+    return out
 
 
 def summarize(records: list[AttemptRecord], workers: int, wall_seconds: float,
               store_summary: dict[str, Any]) -> dict[str, Any]:
-    per_task: dict[str, dict[str, Any]] = {}
-    for r in sorted(records, key=lambda r: (r.suite, r.task_index, r.attempt)):
-        t = per_task.setdefault(f"{r.suite}/{r.task_index}", {"attempts": 0, "successes": 0,
-                                                                "steps": [], "seconds": []})
-        t["attempts"] += 1
-        t["successes"] += int(r.success)
-        t["steps"].append(r.steps)
-        t["seconds"].append(r.seconds)
-    tasks = {}
-    for name, t in per_task.items():
-        tasks[name] = {"attempts": t["attempts"], "successes": t["successes"],
-                       "success_rate": t["successes"] / t["attempts"],
-                       "mean_steps": float(np.mean(t["steps"])),
-                       "seconds_per_episode": float(np.mean(t["seconds"]))}
+    """Success per robot and task (attempts until enough successes) and per suite."""
+    by_robot = _group(records, lambda r: r.robot)
+    tasks = {robot: {k: _rates(v) for k, v in _group(recs, lambda r: f"{r.suite}/{r.task_index}").items()}
+             for robot, recs in by_robot.items()}
+    suites = {robot: {k: _rates(v) for k, v in _group(recs, lambda r: r.suite).items()}
+              for robot, recs in by_robot.items()}
+    rates = [t["success_rate"] for per in tasks.values() for t in per.values()]
     n = len(records)
     return {
         "tasks": tasks,
+        "suites": suites,
         "success_rate": sum(r.success for r in records) / max(n, 1),
-        "min_task_success_rate": min((t["success_rate"] for t in tasks.values()), default=0.0),
+        "min_task_success_rate": min(rates, default=0.0),
+        "tasks_below_0.9": sorted(f"{robot}/{k}" for robot, per in tasks.items()
+                                  for k, t in per.items() if t["success_rate"] < 0.9),
         "attempts": n,
         "episodes_kept": store_summary["episodes"],
         "frames": store_summary["frames"],
@@ -161,7 +204,7 @@ def summarize(records: list[AttemptRecord], workers: int, wall_seconds: float,
         "store_bytes_per_episode": store_summary["bytes_per_episode"],
         # Which attempts failed, to reproduce them (same key -> same seed and init state).
         "failed_attempts": [{"key": r.key, "init_state_index": r.init_state_index,
-                             "seed": r.seed, "steps": r.steps}
+                             "seed": r.seed, "steps": r.steps, "error": r.error}
                             for r in sorted(records, key=lambda r: r.key) if not r.success],
     }
 
@@ -175,12 +218,13 @@ def run_demos(params: Params, root: Path, tracker=None) -> dict[str, Any]:
     # Shards of an interrupted run are reused only if they came from the same params.
     fingerprint = params_hash({"demos": d.model_dump(mode="json"),
                                "sim": params.sim.model_dump(mode="json")})
-    writer = EpisodeStoreWriter(root / d.output, fps=params.sim.control_freq, robot_type=d.robot)
+    robot_type = store_robot_type(params)
+    writer = EpisodeStoreWriter(root / d.output, fps=params.sim.control_freq, robot_type=robot_type)
     stamp = writer.partial / "params_hash"
     if stamp.exists() and stamp.read_text() != fingerprint:
         writer.discard()
         writer = EpisodeStoreWriter(root / d.output, fps=params.sim.control_freq,
-                                    robot_type=d.robot)
+                                    robot_type=robot_type)
     write_text_atomic(stamp, fingerprint)
     t0 = time.perf_counter()
     records: list[AttemptRecord] = []
@@ -188,12 +232,17 @@ def run_demos(params: Params, root: Path, tracker=None) -> dict[str, Any]:
     for job, recs in run_jobs(record_task, jobs, d.workers):
         records.extend(recs)
         ok = sum(r.success for r in recs)
-        bar.set_postfix_str(f"{job.spec.suite}/{job.spec.task_index}: {ok}/{len(recs)}")
+        bar.set_postfix_str(f"{job.spec.robot} {job.spec.suite}/{job.spec.task_index}: "
+                            f"{ok}/{len(recs)}")
         bar.update()
         if tracker is not None:
             tracker.log_metrics({"tasks_done": bar.n, "attempts": len(records)}, step=bar.n)
     bar.close()
     wall = time.perf_counter() - t0
+    if not any(r.success for r in records):
+        reasons = sorted({r.error or "task not solved" for r in records})
+        raise DemosError(f"demos: none of {len(records)} attempts succeeded, no store written "
+                         f"(attempt records in {writer.partial / 'attempts'}): {'; '.join(reasons)}")
     store = writer.finalize()
     sheet = contact_sheet(store, root / d.contact_sheet)
     if tracker is not None:
