@@ -19,3 +19,23 @@ stages:
     metrics:
       - metrics/demos.json:
           cache: false
+  pairs:
+    cmd: vivla pairs
+    deps:
+      - src/vivla/data/pairs.py
+      - src/vivla/data/pairing.py
+      - src/vivla/data/embedding.py
+      - src/vivla/data/split.py
+      - data/demos
+    params:
+      - split
+      - pairs
+    outs:
+      - data/pairs
+      - reports/pairs_cross_task.md:
+          cache: false
+    plots:
+      - reports/pairs_similarity.png
+    metrics:
+      - metrics/pairs.json:
+          cache: false

@@ -30,7 +30,7 @@ def test_stage_run_is_named_tagged_and_logs(tmp_path, params, monkeypatch):
     assert r.data.tags["vivla.stage"] == "demos" and r.data.tags["vivla.scale"] == "tiny"
     assert r.info.run_name == f"demos-{r.data.tags['vivla.params_hash']}"
     assert r.data.metrics == {"success_rate": 0.75, "tasks.a.steps": 3.0}
-    assert r.data.params["episodes_per_task"] == "4"
+    assert r.data.params["max_attempts_per_task"] == "12"
     exp = client.get_experiment_by_name("test-exp")
     assert exp.artifact_location == (tmp_path / "art").resolve().as_uri()
 
@@ -45,3 +45,10 @@ def test_disabled_tracking_does_nothing(tmp_path):
 
 def test_flatten():
     assert flatten({"a": {"b": 1, "c": {"d": 2}}, "e": 3}) == {"a.b": 1, "a.c.d": 2, "e": 3}
+
+
+def test_metric_names_are_made_valid_for_mlflow():
+    from vivla.tracking import metric_name
+
+    assert metric_name("pairs.Panda->UR5e (x)") == "pairs.Panda-_UR5e _x_"
+    assert metric_name("tasks.libero_goal/3:ok") == "tasks.libero_goal/3:ok"

@@ -28,7 +28,15 @@ def _demos(params: Params, root: Path, tracker: Any) -> dict[str, Any]:
     return run_demos(params, root, tracker)
 
 
+def _pairs(params: Params, root: Path, tracker: Any) -> dict[str, Any]:
+    from vivla.data.pairs import run_pairs
+
+    return run_pairs(params, root, tracker)
+
+
 STAGES: dict[str, Stage] = {
     "demos": Stage("demos", "record scripted LIBERO demonstrations into an episode store",
                    "demos", _demos),
+    "pairs": Stage("pairs", "pair expert videos with agent episodes of similar instructions",
+                   "pairs", _pairs),
 }

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import subprocess
 from collections.abc import Iterator, Mapping
 from pathlib import Path
@@ -66,7 +67,7 @@ class StageRun:
     def log_metrics(self, metrics: Mapping[str, Any], step: int | None = None) -> None:
         if self._mlflow is None:
             return
-        numeric = {k: float(v) for k, v in flatten(metrics).items()
+        numeric = {metric_name(k): float(v) for k, v in flatten(metrics).items()
                    if isinstance(v, (int, float)) and not isinstance(v, bool)}
         if numeric:
             self._mlflow.log_metrics(numeric, step=step)
@@ -74,6 +75,11 @@ class StageRun:
     def log_artifact(self, path: str | os.PathLike, artifact_path: str | None = None) -> None:
         if self._mlflow is not None and Path(path).exists():
             self._mlflow.log_artifact(str(path), artifact_path=artifact_path)
+
+
+def metric_name(key: str) -> str:
+    """MLflow accepts only alphanumerics and ``_-. :/`` in names; map anything else to ``_``."""
+    return re.sub(r"[^\w\-. :/]", "_", key)
 
 
 @contextlib.contextmanager
