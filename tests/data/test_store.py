@@ -74,6 +74,20 @@ def test_summary_counts(tmp_path, episodes):
     assert s["episodes"] == 3 and s["frames"] == 21 and s["tasks"] == 2
     assert s["embodiments"] == {"Panda": 2, "UR5e": 1}
     assert s["splits"] == {"train": 2, "unseen": 1}
+    assert s["roles"] == {"agent": 2, "expert": 1}
+    assert s["tasks_by_embodiment"] == {"Panda": 1, "UR5e": 1}
+
+
+def test_contact_sheet_has_a_row_per_task_and_a_block_per_embodiment(tmp_path, episodes):
+    from PIL import Image
+
+    from vivla.data.contact_sheet import contact_sheet
+
+    store = write(tmp_path / "store", episodes)
+    out = contact_sheet(store, tmp_path / "sheet.png", frames_per_episode=3, thumb=32)
+    img = Image.open(out)
+    # 2 embodiments x (3 frames x 32 px + 6 px gap); header + 2 tasks x (24 px thumb + label).
+    assert img.size == (2 * (3 * 32 + 6), 14 + 2 * (24 + 14))
 
 
 def test_frame_and_vector_access_by_index(tmp_path, episodes):

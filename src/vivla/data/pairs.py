@@ -30,8 +30,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from vivla.atomic import atomic_directory, write_bytes_atomic, write_text_atomic
-from vivla.config import Params
-from vivla.data.pairing import HIST_BINS, PairSampler, similar_instructions
+from vivla.config import PairsParams, Params
+from vivla.data.pairing import HIST_BINS, PairSampler, SimilarInstructions, similar_instructions
 from vivla.data.split import SEEN, UNSEEN, TaskSplit, normalize_instruction
 from vivla.data.store import EpisodeStore
 
@@ -124,22 +124,9 @@ def cross_task_report(task_pairs: pd.DataFrame, pairs: pd.DataFrame,
     return "\n".join(lines) + "\n"
 
 
-def run_pairs(params: Params, root: Path, tracker=None) -> dict[str, Any]:
-    """The ``pairs`` stage: returns its metrics (written by the caller)."""
-    from vivla.data.embedding import InstructionEmbedder
-
-    p = params.pairs
-    stores = {name: EpisodeStore(root / name) for name in p.stores}
-    split = TaskSplit(params.split)
-    episodes = episode_table(stores, split)
-    instructions, episodes["instruction_id"] = distinct_instructions(episodes)
-
-    t0 = time.perf_counter()
-    embedder = InstructionEmbedder(p.model)
-    emb = embedder.embed(instructions["instruction"].tolist(), batch_size=p.batch_size)
-    embed_seconds = time.perf_counter() - t0
-
-    t1 = time.perf_counter()
+def build_pairs(episodes: pd.DataFrame, instructions: pd.DataFrame, emb: np.ndarray,
+                p: PairsParams) -> tuple[pd.DataFrame, pd.DataFrame, np.ndarray, SimilarInstructions]:
+    """Sample the pairs of an episode table (columns of ``episode_table`` + instruction_id)."""
     groups = (instructions["split"] == UNSEEN).to_numpy().astype(np.int64)
     similar = similar_instructions(emb, p.threshold, groups)
     init = episodes.init_state_index.to_numpy()
@@ -152,7 +139,6 @@ def run_pairs(params: Params, root: Path, tracker=None) -> dict[str, Any]:
                           exclude_same_scene=p.exclude_same_init)
     agents = np.flatnonzero(episodes.role.isin(p.agent_roles).to_numpy())
     drawn = sampler.sample(agents, p.experts_per_agent_episode, np.random.default_rng(p.seed))
-    pair_seconds = time.perf_counter() - t1
 
     a, e = episodes.iloc[drawn.agent], episodes.iloc[drawn.expert]
     pairs = pd.DataFrame({
@@ -170,15 +156,41 @@ def run_pairs(params: Params, root: Path, tracker=None) -> dict[str, Any]:
                                "expert_instruction_id": similar.indices.astype(np.int64),
                                "similarity": similar.similarity,
                                "split": instructions["split"].to_numpy()[src]})
-    instructions["embedding"] = list(emb)
+    return pairs, task_pairs, agents, similar
 
-    out = root / p.output
+
+def write_pairs(out: Path, episodes: pd.DataFrame, instructions: pd.DataFrame,
+                task_pairs: pd.DataFrame, pairs: pd.DataFrame, split_record: dict) -> Path:
     with atomic_directory(out) as tmp:
         _write_parquet(tmp / EPISODES_FILE, episodes)
         _write_parquet(tmp / INSTRUCTIONS_FILE, instructions)
         _write_parquet(tmp / TASK_PAIRS_FILE, task_pairs)
         _write_parquet(tmp / PAIRS_FILE, pairs)
-        (tmp / SPLIT_FILE).write_text(json.dumps(split.record(), indent=2) + "\n")
+        (tmp / SPLIT_FILE).write_text(json.dumps(split_record, indent=2) + "\n")
+    return out
+
+
+def run_pairs(params: Params, root: Path, tracker=None) -> dict[str, Any]:
+    """The ``pairs`` stage: returns its metrics (written by the caller)."""
+    from vivla.data.embedding import InstructionEmbedder
+
+    p = params.pairs
+    stores = {name: EpisodeStore(root / name) for name in p.stores}
+    split = TaskSplit(params.split)
+    episodes = episode_table(stores, split)
+    instructions, episodes["instruction_id"] = distinct_instructions(episodes)
+
+    t0 = time.perf_counter()
+    embedder = InstructionEmbedder(p.model)
+    emb = embedder.embed(instructions["instruction"].tolist(), batch_size=p.batch_size)
+    embed_seconds = time.perf_counter() - t0
+
+    t1 = time.perf_counter()
+    pairs, task_pairs, agents, similar = build_pairs(episodes, instructions, emb, p)
+    pair_seconds = time.perf_counter() - t1
+    instructions["embedding"] = list(emb)
+
+    write_pairs(root / p.output, episodes, instructions, task_pairs, pairs, split.record())
 
     hist_png = similarity_histogram(
         similar.histogram, p.threshold, root / p.histogram,

@@ -508,7 +508,12 @@ class EpisodeStore:
             return dict(sorted(out.items()))
 
         size = sum(p.stat().st_size for p in self.root.rglob("*") if p.is_file())
+        tasks_by_embodiment: dict[str, set[str]] = {}
+        for ep in self.episodes:
+            tasks_by_embodiment.setdefault(ep["vivla/embodiment"], set()).add(ep["tasks"][0])
         return {"episodes": len(self), "frames": self.info["total_frames"],
                 "tasks": len(self.tasks), "embodiments": count("vivla/embodiment"),
-                "splits": count("vivla/split"), "suites": count("vivla/suite"),
+                "tasks_by_embodiment": {k: len(v) for k, v in sorted(tasks_by_embodiment.items())},
+                "roles": count("vivla/role"), "splits": count("vivla/split"),
+                "suites": count("vivla/suite"),
                 "bytes": size, "bytes_per_episode": size / max(len(self), 1)}
