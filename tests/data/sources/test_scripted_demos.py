@@ -131,3 +131,27 @@ def test_jobs_cover_every_robot_and_task_longest_suite_first():
     assert [j.spec.suite for j in jobs[:4]] == ["libero_10"] * 4
     assert {j.max_steps for j in jobs if j.spec.suite == "libero_10"} == {600}
     assert {j.max_steps for j in jobs if j.spec.suite == "libero_object"} == {400}
+
+
+def test_changed_demonstrator_code_discards_the_partial_attempts(tmp_path, monkeypatch):
+    from vivla.sim.demonstrator import UnsupportedTaskError
+
+    calls = []
+
+    def unsupported(*args, **kwargs):
+        calls.append(1)
+        raise UnsupportedTaskError("goal predicate 'fold' is not supported")
+
+    monkeypatch.setattr("vivla.sim.demonstrator.run_demo", unsupported)
+    params = _params_file(tmp_path)
+    for code, expected_calls in [("v1", 1), ("v1", 1), ("v2", 2)]:
+        monkeypatch.setattr(scripted_demos, "code_fingerprint", lambda code=code: code)
+        with pytest.raises(scripted_demos.DemosError):
+            run_stage("demos", params, [], tmp_path)
+        # Same code: the recorded attempt is reused; new code: it is made again.
+        assert len(calls) == expected_calls
+
+
+def test_code_fingerprint_covers_the_simulator_package():
+    assert scripted_demos.code_fingerprint() == scripted_demos.code_fingerprint()
+    assert len(scripted_demos.code_fingerprint()) == 16

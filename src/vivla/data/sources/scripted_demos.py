@@ -11,6 +11,7 @@ episodes that LIBERO's ``check_success()`` accepted are kept.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 import zlib
@@ -158,6 +159,17 @@ def demo_jobs(params: Params, root: Path) -> list[TaskJob]:
     return sorted(jobs, key=lambda j: j.spec.suite != "libero_10")
 
 
+def code_fingerprint() -> str:
+    """Hash of the sources that decide what a demo looks like (vivla.sim and this module)."""
+    import vivla.sim
+
+    files = sorted(Path(vivla.sim.__file__).parent.glob("*.py")) + [Path(__file__)]
+    digest = hashlib.sha256()
+    for f in files:
+        digest.update(f.name.encode() + b"\0" + f.read_bytes())
+    return digest.hexdigest()[:16]
+
+
 def store_robot_type(params: Params) -> str:
     return "+".join(r.robot for r in params.demos.robots)
 
@@ -215,9 +227,11 @@ def run_demos(params: Params, root: Path, tracker=None) -> dict[str, Any]:
 
     d = params.demos
     jobs = demo_jobs(params, root)
-    # Shards of an interrupted run are reused only if they came from the same params.
+    # Shards of an interrupted run are reused only if the same params and the same
+    # simulator / demonstrator code made them.
     fingerprint = params_hash({"demos": d.model_dump(mode="json"),
-                               "sim": params.sim.model_dump(mode="json")})
+                               "sim": params.sim.model_dump(mode="json"),
+                               "code": code_fingerprint()})
     robot_type = store_robot_type(params)
     writer = EpisodeStoreWriter(root / d.output, fps=params.sim.control_freq, robot_type=robot_type)
     stamp = writer.partial / "params_hash"
