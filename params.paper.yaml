@@ -49,7 +49,7 @@ pairs:                        # stage `pairs`: expert-agent pairing by instructi
   expert_embodiments: null    # null = any embodiment's video may be the expert video
   experts_per_agent_episode: 16
   exclude_same_init: true     # the expert video never shows the agent's own initial scene
-  batch_size: 256
+  batch_size: 512
   seed: 0
   output: data/pairs
   histogram: reports/pairs_similarity.png

@@ -170,7 +170,7 @@ class PairsParams(StrictModel):
     exclude_same_init: bool = Field(
         default=True, description="Never pair two episodes of one task from the same LIBERO "
         "initial state (the expert video must show another scene layout).")
-    batch_size: PosInt = Field(default=256, description="Instructions embedded per batch.")
+    batch_size: PosInt = Field(default=512, description="Instructions embedded per batch.")
     seed: int = 0
     output: str = Field(default="data/pairs", description="Folder with the pairs' Parquet files.")
     histogram: str = Field(default="reports/pairs_similarity.png",

@@ -69,3 +69,10 @@ def test_expert_mask_limits_who_can_be_expert():
     pairs = PairSampler(sim, instr, is_expert).sample(np.arange(4), 5, np.random.default_rng(0))
     assert set(pairs.expert.tolist()) <= {2, 3}
     assert (pairs.agent == 0).sum() == 2 and (pairs.agent == 2).sum() == 1
+
+
+def test_histogram_matches_numpy():
+    from vivla.data.pairing import _histogram
+
+    v = np.random.default_rng(0).uniform(-1.2, 1.2, 10000).astype(np.float32)
+    np.testing.assert_array_equal(_histogram(v), np.histogram(np.clip(v, -1, 1), HIST_BINS)[0])

@@ -24,6 +24,13 @@ import numpy as np
 HIST_BINS = np.linspace(-1.0, 1.0, 201)
 
 
+def _histogram(values: np.ndarray) -> np.ndarray:
+    """Counts over HIST_BINS (uniform bins: one bincount instead of a search per value)."""
+    nbins = len(HIST_BINS) - 1
+    idx = ((np.clip(values, -1.0, 1.0) + 1.0) * (nbins / 2.0)).astype(np.int64)
+    return np.bincount(np.minimum(idx, nbins - 1), minlength=nbins)
+
+
 @dataclass(frozen=True)
 class SimilarInstructions:
     """CSR neighbour lists: instruction i is similar to ``indices[indptr[i]:indptr[i+1]]``."""
@@ -63,7 +70,7 @@ def similar_instructions(embeddings: np.ndarray, threshold: float,
         c = len(sims)
         # Histogram over pairs i < j only (each unordered pair once, no self pairs).
         upper = np.arange(t)[None, :] > np.arange(a, a + c)[:, None]
-        hist += np.histogram(np.clip(sims[upper], -1, 1), bins=HIST_BINS)[0]
+        hist += _histogram(sims[upper])
         keep = (sims > threshold) & (groups[a:a + c, None] == groups[None, :])
         keep[np.arange(c), np.arange(a, a + c)] = True     # self is always a neighbour
         r, j = np.nonzero(keep)                              # row-major: sorted per row
@@ -130,31 +137,32 @@ class PairSampler:
 
     def sample(self, agents: np.ndarray, k: int, rng: np.random.Generator,
                rounds: int = 4) -> Pairs:
-        """Up to ``k`` distinct valid experts per agent episode (fewer if the pool is small)."""
-        agents = np.asarray(agents, dtype=np.int64)
+        """Up to ``k`` distinct valid experts per agent episode (fewer if the pool is small).
+
+        Each round draws the missing experts of every agent; invalid draws and
+        repeats are dropped by one sort of the pair keys, and the next round
+        tops up the agents that are still short.
+        """
+        agents = np.unique(np.asarray(agents, dtype=np.int64))
         agents = agents[self.pool_size[self.instruction[agents]] > 0]
-        wanted = np.repeat(agents, k)
-        got_a, got_e, got_s = [], [], []
-        seen = np.zeros(0, dtype=np.int64)
-        n = len(self.instruction)
+        n = np.int64(len(self.instruction))
+        keys = np.zeros(0, dtype=np.int64)
+        sims = np.zeros(0, dtype=np.float32)
+        need = np.full(len(agents), k, dtype=np.int64)
         for _ in range(rounds):
+            wanted = np.repeat(agents, need)
             if not len(wanted):
                 break
-            experts, sims = self._draw(wanted, rng)
+            experts, s = self._draw(wanted, rng)
             ok = self._valid(wanted, experts)
-            key = wanted * n + experts
-            # Keep a pair once: drop repeats within this draw and of earlier rounds.
-            _, first = np.unique(key, return_index=True)
-            fresh = np.zeros(len(key), dtype=bool)
-            fresh[first] = True
-            ok &= fresh & ~np.isin(key, seen)
-            got_a.append(wanted[ok])
-            got_e.append(experts[ok])
-            got_s.append(sims[ok])
-            seen = np.concatenate([seen, key[ok]])
-            wanted = wanted[~ok]
-        if not got_a:
-            return Pairs(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32))
-        a, e, s = np.concatenate(got_a), np.concatenate(got_e), np.concatenate(got_s)
-        order = np.lexsort((e, a))
-        return Pairs(a[order], e[order], s[order])
+            keys = np.concatenate([keys, wanted[ok] * n + experts[ok]])
+            sims = np.concatenate([sims, s[ok]])
+            order = np.argsort(keys, kind="stable")
+            keys, sims = keys[order], sims[order]
+            first = np.ones(len(keys), dtype=bool)
+            first[1:] = keys[1:] != keys[:-1]
+            keys, sims = keys[first], sims[first]
+            have = np.bincount(np.searchsorted(agents, keys // n), minlength=len(agents))
+            need = np.maximum(k - have, 0)
+        # Keep at most k per agent (a round may have overshot nobody: draws = shortfall).
+        return Pairs(keys // n, keys % n, sims)

@@ -64,8 +64,10 @@ def episode_table(stores: dict[str, EpisodeStore], split: TaskSplit) -> pd.DataF
 
 def distinct_instructions(episodes: pd.DataFrame) -> tuple[pd.DataFrame, np.ndarray]:
     """Distinct instructions (compared normalised) and each episode's instruction id."""
-    ids, uniques = pd.factorize(episodes["instruction"].map(normalize_instruction))
-    ids = ids.astype(np.int64)
+    # Normalise each distinct raw string once, not once per episode.
+    raw_ids, raw = pd.factorize(episodes["instruction"])
+    norm_ids, uniques = pd.factorize(pd.Series(raw).map(normalize_instruction))
+    ids = norm_ids.astype(np.int64)[raw_ids]
     by_id = episodes.assign(instruction_id=ids).groupby("instruction_id", sort=True)
     table = pd.DataFrame({
         "instruction_id": np.arange(len(uniques)),
@@ -140,16 +142,23 @@ def build_pairs(episodes: pd.DataFrame, instructions: pd.DataFrame, emb: np.ndar
     agents = np.flatnonzero(episodes.role.isin(p.agent_roles).to_numpy())
     drawn = sampler.sample(agents, p.experts_per_agent_episode, np.random.default_rng(p.seed))
 
-    a, e = episodes.iloc[drawn.agent], episodes.iloc[drawn.expert]
+    def take(column: str, rows: np.ndarray):
+        # Strings go through category codes: a take of millions of rows stays a numpy take.
+        values = episodes[column]
+        if values.dtype.kind in "iuf":
+            return values.to_numpy()[rows]
+        cat = values.astype("category")
+        return pd.Categorical.from_codes(cat.cat.codes.to_numpy()[rows], cat.cat.categories)
+
+    a, e = drawn.agent, drawn.expert
     pairs = pd.DataFrame({
-        "expert_store": e.store.to_numpy(), "expert_episode": e.episode_index.to_numpy(),
-        "agent_store": a.store.to_numpy(), "agent_episode": a.episode_index.to_numpy(),
-        "expert_row": drawn.expert, "agent_row": drawn.agent,
-        "similarity": drawn.similarity,
-        "expert_embodiment": e.embodiment.to_numpy(), "agent_embodiment": a.embodiment.to_numpy(),
-        "suite": a.suite.to_numpy(), "split": a.split.to_numpy(),
-        "expert_instruction_id": e.instruction_id.to_numpy(),
-        "agent_instruction_id": a.instruction_id.to_numpy(),
+        "expert_store": take("store", e), "expert_episode": take("episode_index", e),
+        "agent_store": take("store", a), "agent_episode": take("episode_index", a),
+        "expert_row": e, "agent_row": a, "similarity": drawn.similarity,
+        "expert_embodiment": take("embodiment", e), "agent_embodiment": take("embodiment", a),
+        "suite": take("suite", a), "split": take("split", a),
+        "expert_instruction_id": take("instruction_id", e),
+        "agent_instruction_id": take("instruction_id", a),
     })
     src = np.repeat(np.arange(similar.num_instructions), np.diff(similar.indptr))
     task_pairs = pd.DataFrame({"agent_instruction_id": src,
@@ -208,7 +217,7 @@ def pairs_metrics(episodes: pd.DataFrame, instructions: pd.DataFrame, pairs: pd.
                   task_pairs: pd.DataFrame, agents: np.ndarray, embed_seconds: float,
                   pair_seconds: float) -> dict[str, Any]:
     def counts(series: pd.Series) -> dict[str, int]:
-        return {str(k): int(v) for k, v in series.value_counts().sort_index().items()}
+        return {str(k): int(v) for k, v in series.astype(str).value_counts().sort_index().items()}
 
     cross = pairs.agent_instruction_id != pairs.expert_instruction_id
     paired_agents = pairs.agent_row.nunique()
@@ -222,7 +231,8 @@ def pairs_metrics(episodes: pd.DataFrame, instructions: pd.DataFrame, pairs: pd.
                                            != task_pairs.expert_instruction_id).sum()),
         "pairs": len(pairs),
         "pairs_by_split": counts(pairs.split),
-        "pairs_by_embodiment": counts(pairs.expert_embodiment + "_to_" + pairs.agent_embodiment),
+        "pairs_by_embodiment": counts(pairs.expert_embodiment.astype(str) + "_to_"
+                                      + pairs.agent_embodiment.astype(str)),
         "pairs_across_tasks": int(cross.sum()),
         "agent_episodes": len(agents),
         "agent_episodes_without_expert": int(len(agents) - paired_agents),
