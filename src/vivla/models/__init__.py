@@ -1,0 +1,1 @@
+"""Models in transformers style: a ``PretrainedConfig`` and a ``PreTrainedModel`` per folder."""

@@ -1,0 +1,121 @@
+"""Configuration of the latent action tokenizer (ViVLA's A3C tokenizer)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from transformers import PretrainedConfig
+
+DISCRIMINATORS = ("none", "local", "local_global")
+
+
+class LatentActionConfig(PretrainedConfig):
+    r"""Configuration of [`LatentActionTokenizer`].
+
+    The defaults are the tiny scale (64 px frames, a small random DINOv2); the
+    paper's values are in brackets.
+
+    Args:
+        image_size (`int`, 64): square frame size in pixels [224].
+        dinov2 (`dict`): kwargs of a `Dinov2Config` for the frame encoder
+            (hidden_size, num_hidden_layers, num_attention_heads, mlp_ratio,
+            patch_size) [ViT-B/14: 768, 12, 12, 4, 14]. Ignored when
+            `dinov2_path` is set.
+        dinov2_path (`str`, *optional*): folder of pretrained DINOv2 weights
+            (`Dinov2Model.from_pretrained`); never downloaded.
+        freeze_dinov2 (`bool`, False): keep the DINOv2 weights fixed [True].
+        hidden_size (`int`, 128): width of the spatial-temporal transformer [768].
+        num_layers (`int`, 2): spatial-temporal blocks L [12].
+        num_heads (`int`, 4): attention heads of every transformer here [12].
+        mlp_ratio (`float`, 4.0): MLP width / hidden size.
+        num_latent_tokens (`int`, 4): latent action tokens l_z per frame pair.
+        codebook_size (`int`, 16): codebook entries K [16].
+        code_dim (`int`, 32): dimension c_z of a code.
+        commitment_cost (`float`, 0.25): beta of the VQ-VAE commitment loss.
+        dead_code_threshold (`float`, 0.03): a code whose usage (moving average
+            share of assignments) falls below `threshold / K` is restarted from
+            a recent encoder output.
+        usage_decay (`float`, 0.99): decay of the usage moving average.
+        decoder_hidden_size (`int`, 128), decoder_layers (`int`, 2): spatial
+            transformer that reconstructs I_{t+H} [768, 12].
+        decoder_patch_size (`int`, 8): pixel patch size of decoder and discriminator.
+        discriminator (`str`, "local_global"): "none", "local" (patch logits) or
+            "local_global" (patch logits + conv/global-pool logit).
+        discriminator_hidden_size (`int`, 96), discriminator_layers (`int`, 2) [768, 12].
+        cycle (`bool`, True): action-centric cycle consistency on; off with
+            `discriminator="none"` is the Genie-style baseline.
+        cycle_temperature (`float`, 1.0): tau of the cycle cross-entropy.
+        buffer_batches (`int`, 4): previous batches of latent actions kept in the
+            buffer B [4]; 0 uses the current batch only (the ablation).
+        recon_weight, vq_weight, cycle_weight, gan_weight (`float`): loss weights.
+    """
+
+    model_type = "vivla_latent_action"
+
+    def __init__(
+        self,
+        image_size: int = 64,
+        dinov2: dict[str, Any] | None = None,
+        dinov2_path: str | None = None,
+        freeze_dinov2: bool = False,
+        hidden_size: int = 128,
+        num_layers: int = 2,
+        num_heads: int = 4,
+        mlp_ratio: float = 4.0,
+        num_latent_tokens: int = 4,
+        codebook_size: int = 16,
+        code_dim: int = 32,
+        commitment_cost: float = 0.25,
+        dead_code_threshold: float = 0.03,
+        usage_decay: float = 0.99,
+        decoder_hidden_size: int = 128,
+        decoder_layers: int = 2,
+        decoder_patch_size: int = 8,
+        discriminator: str = "local_global",
+        discriminator_hidden_size: int = 96,
+        discriminator_layers: int = 2,
+        cycle: bool = True,
+        cycle_temperature: float = 1.0,
+        buffer_batches: int = 4,
+        recon_weight: float = 1.0,
+        vq_weight: float = 1.0,
+        cycle_weight: float = 0.5,
+        gan_weight: float = 0.05,
+        **kwargs,
+    ):
+        if discriminator not in DISCRIMINATORS:
+            raise ValueError(f"discriminator must be one of {DISCRIMINATORS}, got {discriminator!r}")
+        if image_size % decoder_patch_size:
+            raise ValueError(f"image_size {image_size} is not a multiple of decoder_patch_size "
+                             f"{decoder_patch_size}")
+        if buffer_batches < 0:
+            raise ValueError(f"buffer_batches must be >= 0, got {buffer_batches}")
+        self.image_size = image_size
+        self.dinov2 = dict(dinov2 or {"hidden_size": 64, "num_hidden_layers": 2,
+                                      "num_attention_heads": 4, "mlp_ratio": 2, "patch_size": 8})
+        self.dinov2_path = dinov2_path
+        self.freeze_dinov2 = freeze_dinov2
+        self.hidden_size = hidden_size
+        self.num_layers = num_layers
+        self.num_heads = num_heads
+        self.mlp_ratio = mlp_ratio
+        self.num_latent_tokens = num_latent_tokens
+        self.codebook_size = codebook_size
+        self.code_dim = code_dim
+        self.commitment_cost = commitment_cost
+        self.dead_code_threshold = dead_code_threshold
+        self.usage_decay = usage_decay
+        self.decoder_hidden_size = decoder_hidden_size
+        self.decoder_layers = decoder_layers
+        self.decoder_patch_size = decoder_patch_size
+        self.discriminator = discriminator
+        self.discriminator_hidden_size = discriminator_hidden_size
+        self.discriminator_layers = discriminator_layers
+        self.cycle = cycle
+        self.cycle_temperature = cycle_temperature
+        self.buffer_batches = buffer_batches
+        self.recon_weight = recon_weight
+        self.vq_weight = vq_weight
+        self.cycle_weight = cycle_weight
+        self.gan_weight = gan_weight
+        super().__init__(**kwargs)

@@ -1,0 +1,84 @@
+"""A3C objective: buffer eviction, cycle loss gradients, one optimisation on a fixed batch."""
+
+import pytest
+import torch
+
+from vivla.models.latent_action import LatentActionTokenizer
+from vivla.models.latent_action.buffer import LatentActionBuffer
+from vivla.models.latent_action.objective import cycle_targets, discriminator_loss, generator_step
+
+from .test_modeling_latent_action import frames, small_config
+
+
+def test_buffer_keeps_the_last_b_batches():
+    buf = LatentActionBuffer(2)
+    for k in range(3):
+        buf.push(torch.full((4, 3), k), torch.full((4,), k))
+    assert len(buf) == 2 and buf.size == 8
+    idx, emb = buf.sample(100, torch.Generator().manual_seed(0))
+    assert set(idx.flatten().tolist()) == {1, 2}  # batch 0 was evicted
+    assert torch.equal(idx[:, 0], emb)
+    restored = LatentActionBuffer(2)
+    restored.load_state_dict(buf.state_dict())
+    assert torch.equal(restored.sample(5, torch.Generator().manual_seed(1))[0],
+                       buf.sample(5, torch.Generator().manual_seed(1))[0])
+    with pytest.raises(ValueError, match="indices must be"):
+        buf.push(torch.zeros(4), torch.zeros(4))
+
+
+def test_buffer_off_uses_the_current_batch():
+    buf = LatentActionBuffer(0)
+    buf.push(torch.zeros(4, 3, dtype=torch.long), torch.zeros(4, dtype=torch.long))
+    assert len(buf) == 0
+    current = torch.arange(12).view(4, 3)
+    t = cycle_targets(buf, current, torch.Generator().manual_seed(0))
+    assert sorted(t[:, 0].tolist()) == [0, 3, 6, 9]  # rows of the current batch, shuffled
+    with pytest.raises(ValueError, match="empty"):
+        buf.sample(1)
+
+
+def test_cycle_loss_reaches_the_encoder_and_decreases_on_a_fixed_batch():
+    torch.manual_seed(0)
+    cfg = small_config(recon_weight=0.0, vq_weight=0.0, gan_weight=0.0, cycle_weight=1.0,
+                       discriminator="none", buffer_batches=1)
+    model = LatentActionTokenizer(cfg)
+    x, y = frames(8)
+    buf = LatentActionBuffer(1)
+    buf.push(torch.randint(0, 8, (8, 3), generator=torch.Generator().manual_seed(3)),
+             torch.zeros(8, dtype=torch.long))
+    opt = torch.optim.Adam(model.generator_parameters(), lr=3e-3)
+    losses = []
+    for _ in range(25):
+        step = generator_step(model, x, y, buf, torch.Generator().manual_seed(0))
+        opt.zero_grad()
+        step.loss.backward()
+        if not losses:  # the cycle loss alone reaches encoder and decoder
+            assert model.encoder.to_code.weight.grad.abs().sum() > 0
+            assert model.encoder.dinov2.embeddings.patch_embeddings.projection.weight.grad \
+                .abs().sum() > 0
+            # (the pixel head starts at zero, so the decoder's gradient arrives there first)
+            assert model.decoder.to_pixels.weight.grad.abs().sum() > 0
+        opt.step()
+        losses.append(step.metrics["loss/cycle"])
+    assert losses[-1] < 0.5 * losses[0]
+    assert step.metrics["cycle_accuracy"] > 0.5
+
+
+def test_genie_baseline_has_no_cycle_or_gan_terms():
+    model = LatentActionTokenizer(small_config(cycle=False, discriminator="none"))
+    x, y = frames()
+    step = generator_step(model, x, y, LatentActionBuffer(4))
+    assert "loss/cycle" not in step.metrics and "loss/gan_generator" not in step.metrics
+    assert step.fakes.shape[0] == 4                      # reconstructions only
+
+
+def test_discriminator_step_gets_real_and_fake_gradients():
+    model = LatentActionTokenizer(small_config())
+    x, y = frames()
+    step = generator_step(model, x, y, LatentActionBuffer(4))
+    assert step.fakes.shape[0] == 8                      # reconstructions + cycle frames
+    d_loss = discriminator_loss(model, y, step.fakes)
+    model.zero_grad()
+    d_loss.backward()
+    assert model.discriminator.global_head[0].weight.grad.abs().sum() > 0
+    assert model.decoder.code_proj.weight.grad is None   # fakes are detached for D
