@@ -89,3 +89,15 @@ def test_split_and_robots_are_validated(tmp_path):
     assert all(len(v) == 2 for v in split.unseen.values()) and len(split.unseen) == 4
     assert split.is_unseen("libero_goal", 8) and not split.is_unseen("libero_goal", 0)
     assert not split.is_unseen(None, None)
+
+
+def test_tokenizer_params_mirror_the_model_config():
+    import inspect
+
+    from vivla.config import LatModelParams
+    from vivla.models.latent_action import LatentActionConfig
+
+    init = inspect.signature(LatentActionConfig.__init__).parameters
+    assert set(LatModelParams.model_fields) == set(init) - {"self", "kwargs"}
+    cfg = LatentActionConfig(**LatModelParams().model_dump())
+    assert cfg.codebook_size == 16 and cfg.dinov2["patch_size"] == 8

@@ -179,6 +179,90 @@ class PairsParams(StrictModel):
                         description="Markdown list of the task pairs made across tasks.")
 
 
+class Dinov2Params(StrictModel):
+    """A small DINOv2 (``transformers.Dinov2Config`` fields) for the tokenizer's frame encoder."""
+
+    hidden_size: PosInt = 64
+    num_hidden_layers: PosInt = 2
+    num_attention_heads: PosInt = 4
+    mlp_ratio: PosInt = 2
+    patch_size: PosInt = 8
+
+
+class LatModelParams(StrictModel):
+    """``LatentActionConfig`` fields (see its docstring; paper values there in brackets)."""
+
+    image_size: Annotated[int, Field(ge=16, le=1024)] = 64
+    dinov2: Dinov2Params = Dinov2Params()
+    dinov2_path: str | None = Field(
+        default=None, description="Folder of pretrained DINOv2 weights (paper scale); never "
+        "downloaded. Overrides `dinov2`.")
+    freeze_dinov2: bool = False
+    hidden_size: PosInt = 128
+    num_layers: PosInt = 2
+    num_heads: PosInt = 4
+    mlp_ratio: Annotated[float, Field(gt=0)] = 4.0
+    num_latent_tokens: PosInt = 4
+    codebook_size: Annotated[int, Field(ge=2)] = 16
+    code_dim: PosInt = 32
+    commitment_cost: NonNegFloat = 0.25
+    dead_code_threshold: NonNegFloat = 0.03
+    usage_decay: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.99
+    decoder_hidden_size: PosInt = 128
+    decoder_layers: PosInt = 2
+    decoder_patch_size: PosInt = 8
+    discriminator: Literal["none", "local", "local_global"] = "local_global"
+    discriminator_hidden_size: PosInt = 96
+    discriminator_layers: PosInt = 2
+    cycle: bool = True
+    cycle_temperature: Annotated[float, Field(gt=0)] = 1.0
+    buffer_batches: Annotated[int, Field(ge=0)] = 4
+    recon_weight: NonNegFloat = 1.0
+    vq_weight: NonNegFloat = 1.0
+    cycle_weight: NonNegFloat = 0.5
+    gan_weight: NonNegFloat = 0.05
+
+
+class LatVariantParams(StrictModel):
+    """Overrides of the tokenizer model for one variant (baseline or ablation)."""
+
+    discriminator: Literal["none", "local", "local_global"] | None = None
+    cycle: bool | None = None
+    buffer_batches: Annotated[int, Field(ge=0)] | None = None
+    cycle_weight: NonNegFloat | None = None
+    gan_weight: NonNegFloat | None = None
+
+
+class LatParams(StrictModel):
+    """Stages ``lat_train`` / ``lat_eval`` / ``lat_label``: the latent action tokenizer."""
+
+    pairs: str = Field(default="data/pairs", description="Output of `pairs`: its episodes.parquet "
+                       "says which episodes may be trained on (split seen).")
+    image_key: str = "observation.images.agentview"
+    horizon: PosInt = Field(default=10, description="H: frames between I_t and I_{t+H}.")
+    stride: PosInt = Field(default=2, description="Anchor t every `stride` frames.")
+    model: LatModelParams = LatModelParams()
+    variants: dict[str, LatVariantParams] = Field(
+        default={"a3c": LatVariantParams(), "genie": LatVariantParams(cycle=False,
+                                                                      discriminator="none")},
+        min_length=1, description="Tokenizers trained with the same data and budget; the "
+        "first one labels the data for the policy.")
+    steps: PosInt = Field(default=400, description="Optimisation steps per variant.")
+    batch_size: PosInt = 16
+    lr: Annotated[float, Field(gt=0)] = 3e-4
+    discriminator_lr: Annotated[float, Field(gt=0)] = 1e-4
+    weight_decay: NonNegFloat = 0.01
+    restart_dead_codes_every: Annotated[int, Field(ge=0)] = Field(
+        default=25, description="Steps between dead-code restarts (0: never).")
+    checkpoint_every: PosInt = Field(default=100, description="Steps between resumable checkpoints.")
+    log_every: PosInt = 10
+    eval_pairs: PosInt = Field(default=256, description="Held-out frame pairs for evaluation.")
+    seed: int = 0
+    output: str = Field(default="models/lat", description="One tokenizer folder per variant.")
+    labels: str = Field(default="data/lat_labels", description="Code indices per frame (lat_label).")
+    report_dir: str = Field(default="reports/lat", description="Grids and latent-space plot.")
+
+
 class TrackingParams(StrictModel):
     """MLflow settings (MLFLOW_TRACKING_URI in the environment wins over tracking_uri)."""
 
@@ -199,6 +283,7 @@ class Params(StrictModel):
     demos: DemosParams = DemosParams()
     split: SplitParams = SplitParams()
     pairs: PairsParams = PairsParams()
+    lat: LatParams = LatParams()
     tracking: TrackingParams = TrackingParams()
 
 

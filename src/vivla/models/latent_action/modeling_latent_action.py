@@ -129,14 +129,16 @@ class VectorQuantizer(nn.Module):
         return Quantized(z_q, indices, loss, entropy.exp())
 
     @torch.no_grad()
-    def restart_dead_codes(self, z_e: torch.Tensor, threshold: float) -> int:
+    def restart_dead_codes(self, z_e: torch.Tensor, threshold: float,
+                           generator: torch.Generator | None = None) -> int:
         """Move codes used less than ``threshold / K`` onto random recent encoder outputs."""
         dead = torch.nonzero(self.usage < threshold / self.size).flatten()
         if not len(dead):
             return 0
         flat = z_e.detach().reshape(-1, z_e.shape[-1])
-        pick = torch.randint(len(flat), (len(dead),), device=flat.device)
-        noise = 0.01 * flat.std() * torch.randn(len(dead), flat.shape[-1], device=flat.device)
+        pick = torch.randint(len(flat), (len(dead),), generator=generator).to(flat.device)
+        noise = 0.01 * flat.std() * torch.randn(len(dead), flat.shape[-1],
+                                                generator=generator).to(flat.device)
         self.codebook.weight[dead] = flat[pick] + noise
         self.usage[dead] = 1.0 / self.size
         return len(dead)

@@ -1,0 +1,161 @@
+"""Stage ``lat_train``: train every tokenizer variant with the same data and budget.
+
+Each variant (``lat.variants``: A3C, the Genie-style baseline, ablations) is the
+same ``LatentActionTokenizer`` with a few config fields changed. Training runs
+through ``accelerate`` (device placement), draws batch k as a pure function of
+(seed, k), checkpoints every ``checkpoint_every`` steps (safetensors; model,
+both optimizers, the latent action buffer) and resumes from the last
+checkpoint, so an interrupted run continues with exactly the losses an
+uninterrupted one would have had. The final model of variant ``v`` is saved with
+``save_pretrained`` into ``lat.output/v``.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from vivla.atomic import atomic_directory, write_json_atomic
+from vivla.config import LatParams, Params, params_hash
+from vivla.latent.data import FramePairs, episode_table, split_tables, step_batch
+from vivla.models.latent_action import LatentActionConfig, LatentActionTokenizer
+from vivla.models.latent_action.buffer import LatentActionBuffer
+from vivla.models.latent_action.objective import codebook_usage, discriminator_loss, generator_step
+from vivla.training.checkpoint import CheckpointError, load_training_state, save_training_state
+
+
+def variant_config(lat: LatParams, name: str) -> LatentActionConfig:
+    overrides = {k: v for k, v in lat.variants[name].model_dump().items() if v is not None}
+    return LatentActionConfig(**{**lat.model.model_dump(), **overrides})
+
+
+class TokenizerTrainer:
+    """One variant's model, optimizers, buffer and step; ``train_step`` does one update."""
+
+    def __init__(self, config: LatentActionConfig, lat: LatParams, accelerator=None):
+        from accelerate import Accelerator
+
+        torch.manual_seed(lat.seed)
+        self.lat = lat
+        self.accelerator = accelerator or Accelerator(cpu=not torch.cuda.is_available())
+        model = LatentActionTokenizer.from_config(config)
+        self.opt_g = torch.optim.AdamW(model.generator_parameters(), lr=lat.lr,
+                                       weight_decay=lat.weight_decay)
+        self.opt_d = (torch.optim.AdamW(model.discriminator.parameters(),
+                                        lr=lat.discriminator_lr, weight_decay=lat.weight_decay)
+                      if model.discriminator is not None else None)
+        prepared = self.accelerator.prepare(model, self.opt_g,
+                                            *([self.opt_d] if self.opt_d else []))
+        self.model = self.accelerator.unwrap_model(prepared[0])
+        self.opt_g = prepared[1]
+        self.opt_d = prepared[2] if self.opt_d else None
+        self.buffer = LatentActionBuffer(config.buffer_batches)
+        self.step = 0
+        self.fingerprint = params_hash({"config": config.to_dict(), "seed": lat.seed,
+                                        "lr": lat.lr, "d_lr": lat.discriminator_lr,
+                                        "wd": lat.weight_decay, "batch": lat.batch_size,
+                                        "horizon": lat.horizon, "stride": lat.stride})
+
+    @property
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"generator": self.opt_g, **({"discriminator": self.opt_d} if self.opt_d else {})}
+
+    def train_step(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        dev = self.accelerator.device
+        x, y = batch["frame_t"].to(dev), batch["frame_th"].to(dev)
+        gen = torch.Generator().manual_seed(int(1_000_003 * self.lat.seed + self.step))
+        self.model.train()
+        out = generator_step(self.model, x, y, self.buffer, gen)
+        self.opt_g.zero_grad(set_to_none=True)
+        self.accelerator.backward(out.loss)
+        self.opt_g.step()
+        metrics = dict(out.metrics)
+        if self.opt_d is not None:
+            d_loss = discriminator_loss(self.model, y, out.fakes)
+            self.opt_d.zero_grad(set_to_none=True)
+            self.accelerator.backward(d_loss)
+            self.opt_d.step()
+            metrics["loss/discriminator"] = d_loss.item()
+        metrics["codebook/usage"] = codebook_usage(out.indices, self.model.config.codebook_size)
+        every = self.lat.restart_dead_codes_every
+        if every and (self.step + 1) % every == 0:
+            metrics["codebook/restarted"] = self.model.quantizer.restart_dead_codes(
+                out.z_e, self.model.config.dead_code_threshold, gen)
+        self.buffer.push(out.indices, batch["embodiment"])
+        self.step += 1
+        return metrics
+
+    def save(self, folder: Path) -> None:
+        save_training_state(folder, self.model, self.optimizers, self.step, self.fingerprint,
+                            extra=self.buffer.state_dict())
+
+    def load(self, folder: Path) -> None:
+        self.step, extra, _ = load_training_state(folder, self.model, self.optimizers,
+                                                  self.fingerprint)
+        self.buffer.load_state_dict(extra)
+
+
+def train_variant(name: str, config: LatentActionConfig, lat: LatParams, data: FramePairs,
+                  out_dir: Path, tracker=None) -> dict[str, Any]:
+    ckpt = out_dir.parent / f".{out_dir.name}.checkpoint"
+    trainer = TokenizerTrainer(config, lat)
+    resumed_from = 0
+    if ckpt.exists():
+        try:
+            trainer.load(ckpt)
+            resumed_from = trainer.step
+        except CheckpointError:
+            shutil.rmtree(ckpt)  # another configuration's state: start over
+    t0 = time.perf_counter()
+    history: list[dict[str, float]] = []
+    bar = tqdm(total=lat.steps, initial=trainer.step, desc=f"lat_train[{name}]", unit="step")
+    while trainer.step < lat.steps:
+        batch = data.batch(step_batch(len(data), lat.batch_size, lat.seed, trainer.step))
+        m = trainer.train_step(batch)
+        history.append(m)
+        bar.update()
+        if trainer.step % lat.log_every == 0 or trainer.step == lat.steps:
+            bar.set_postfix_str(f"rec {m['loss/reconstruction']:.4f} ppl "
+                                f"{m['codebook/perplexity']:.1f}")
+            if tracker is not None:
+                tracker.log_metrics({f"{name}/{k}": v for k, v in m.items()}, step=trainer.step)
+        if trainer.step % lat.checkpoint_every == 0 and trainer.step < lat.steps:
+            trainer.save(ckpt)
+    bar.close()
+    seconds = time.perf_counter() - t0
+    with atomic_directory(out_dir) as tmp:
+        trainer.model.save_pretrained(tmp)
+        (tmp / "training.json").write_text(json.dumps(
+            {"variant": name, "steps": lat.steps, "resumed_from_step": resumed_from,
+             "seconds": seconds, "train_pairs": len(data), "embodiments": data.embodiments},
+            indent=2))
+    if ckpt.exists():
+        shutil.rmtree(ckpt)
+    last = history[-min(len(history), 20):]
+    summary = {k: float(np.mean([h[k] for h in last if k in h])) for k in (last[0] if last else {})}
+    return {"final_window_mean": summary, "seconds": seconds, "resumed_from_step": resumed_from,
+            "steps_per_second": (lat.steps - resumed_from) / max(seconds, 1e-9)}
+
+
+def run_lat_train(params: Params, root: Path, tracker=None) -> dict[str, Any]:
+    lat = params.lat
+    seen, _ = split_tables(episode_table(root, lat.pairs))
+    if seen.empty:
+        raise ValueError(f"{root / lat.pairs}: no seen episodes to train the tokenizer on")
+    data = FramePairs.from_table(root, seen, lat.image_key, lat.horizon, lat.stride,
+                                 lat.model.image_size)
+    results = {"train_pairs": len(data), "train_episodes": len(seen),
+               "train_episodes_by_embodiment": seen.embodiment.value_counts().sort_index()
+               .to_dict(), "variants": {}}
+    for name in lat.variants:
+        results["variants"][name] = train_variant(name, variant_config(lat, name), lat, data,
+                                                  root / lat.output / name, tracker)
+    write_json_atomic(root / lat.output / "train_summary.json", results)
+    return results
