@@ -34,9 +34,33 @@ def _pairs(params: Params, root: Path, tracker: Any) -> dict[str, Any]:
     return run_pairs(params, root, tracker)
 
 
+def _lat_train(params: Params, root: Path, tracker: Any) -> dict[str, Any]:
+    from vivla.latent.train import run_lat_train
+
+    return run_lat_train(params, root, tracker)
+
+
+def _lat_eval(params: Params, root: Path, tracker: Any) -> dict[str, Any]:
+    from vivla.latent.evaluate import run_lat_eval
+
+    return run_lat_eval(params, root, tracker)
+
+
+def _lat_label(params: Params, root: Path, tracker: Any) -> dict[str, Any]:
+    from vivla.latent.label import run_lat_label
+
+    return run_lat_label(params, root, tracker)
+
+
 STAGES: dict[str, Stage] = {
     "demos": Stage("demos", "record scripted LIBERO demonstrations into an episode store",
                    "demos", _demos),
     "pairs": Stage("pairs", "pair expert videos with agent episodes of similar instructions",
                    "pairs", _pairs),
+    "lat_train": Stage("lat_train", "train the latent action tokenizer variants (A3C, baselines)",
+                       "lat", _lat_train),
+    "lat_eval": Stage("lat_eval", "evaluate the tokenizer variants on held-out episodes",
+                      "lat", _lat_eval),
+    "lat_label": Stage("lat_label", "label every episode's frame pairs with latent action codes",
+                       "lat", _lat_label),
 }
