@@ -39,3 +39,50 @@ stages:
     metrics:
       - metrics/pairs.json:
           cache: false
+  lat_train:
+    cmd: vivla lat_train
+    deps:
+      - src/vivla/latent/train.py
+      - src/vivla/latent/data.py
+      - src/vivla/models/latent_action
+      - src/vivla/training
+      - data/demos
+      - data/pairs
+    params:
+      - lat
+    outs:
+      - models/lat
+    metrics:
+      - metrics/lat_train.json:
+          cache: false
+  lat_eval:
+    cmd: vivla lat_eval
+    deps:
+      - src/vivla/latent/evaluate.py
+      - src/vivla/latent/data.py
+      - models/lat
+      - data/demos
+      - data/pairs
+    params:
+      - lat
+    plots:
+      - reports/lat/reconstructions.png
+      - reports/lat/transfer.png
+      - reports/lat/latent_space.png
+    metrics:
+      - metrics/lat.json:
+          cache: false
+  lat_label:
+    cmd: vivla lat_label
+    deps:
+      - src/vivla/latent/label.py
+      - models/lat
+      - data/demos
+      - data/pairs
+    params:
+      - lat
+    outs:
+      - data/lat_labels
+    metrics:
+      - metrics/lat_label.json:
+          cache: false

@@ -55,6 +55,56 @@ pairs:                        # stage `pairs`: expert-agent pairing by instructi
   histogram: reports/pairs_similarity.png
   report: reports/pairs_cross_task.md
 
+lat:                          # latent action tokenizer (A3C): lat_train, lat_eval, lat_label
+  pairs: data/pairs           # its episodes.parquet: only split "seen" episodes are trained on
+  image_key: observation.images.agentview
+  horizon: 10                 # H: frames between I_t and I_{t+H} (0.5 s at 20 Hz)
+  stride: 2                   # anchors every 2 frames
+  model:                      # LatentActionConfig (paper values in its docstring)
+    image_size: 64
+    dinov2: {hidden_size: 64, num_hidden_layers: 2, num_attention_heads: 4, mlp_ratio: 2, patch_size: 8}
+    dinov2_path: null         # pretrained DINOv2 folder at the paper scale
+    freeze_dinov2: false      # random DINOv2 at tiny scale: train it
+    hidden_size: 128
+    num_layers: 2
+    num_heads: 4
+    mlp_ratio: 4.0
+    num_latent_tokens: 4
+    codebook_size: 16         # paper: 16
+    code_dim: 32
+    commitment_cost: 0.25
+    dead_code_threshold: 0.03
+    usage_decay: 0.99
+    decoder_hidden_size: 128
+    decoder_layers: 2
+    decoder_patch_size: 8
+    discriminator: local_global
+    discriminator_hidden_size: 96
+    discriminator_layers: 2
+    cycle: true
+    cycle_temperature: 1.0
+    buffer_batches: 4         # paper: 4 previous batches
+    recon_weight: 1.0
+    vq_weight: 1.0
+    cycle_weight: 0.5
+    gan_weight: 0.05
+  variants:                   # same data and budget; the first one labels the data
+    a3c: {}
+    genie: {cycle: false, discriminator: none}
+  steps: 400
+  batch_size: 16
+  lr: 3.0e-4
+  discriminator_lr: 1.0e-4
+  weight_decay: 0.01
+  restart_dead_codes_every: 25
+  checkpoint_every: 100
+  log_every: 10
+  eval_pairs: 256
+  seed: 0
+  output: models/lat
+  labels: data/lat_labels
+  report_dir: reports/lat
+
 tracking:                     # MLflow (MLFLOW_TRACKING_URI overrides tracking_uri)
   experiment: vivla
   tracking_uri: sqlite:///mlruns.db

@@ -55,7 +55,7 @@ def run_stage(name: str, params_file: str | None, overrides: list[str], root: Pa
     with stage_run(name, params, section, root) as tracker:
         metrics = stage.run(params, root, tracker)
         metrics["stage_seconds"] = time.perf_counter() - t0
-        path = write_json_atomic(root / params.metrics_dir / f"{name}.json", metrics)
+        path = write_json_atomic(root / params.metrics_dir / stage.metrics_file, metrics)
         tracker.log_metrics(metrics)
         tracker.log_artifact(path)
     return metrics

@@ -20,6 +20,11 @@ class Stage:
     help: str
     section: str  # the params.yaml section the stage reads
     run: Callable[[Params, Path, Any], dict[str, Any]]
+    metrics: str = ""  # metrics/<metrics>.json; the stage name when empty
+
+    @property
+    def metrics_file(self) -> str:
+        return f"{self.metrics or self.name}.json"
 
 
 def _demos(params: Params, root: Path, tracker: Any) -> dict[str, Any]:
@@ -60,7 +65,7 @@ STAGES: dict[str, Stage] = {
     "lat_train": Stage("lat_train", "train the latent action tokenizer variants (A3C, baselines)",
                        "lat", _lat_train),
     "lat_eval": Stage("lat_eval", "evaluate the tokenizer variants on held-out episodes",
-                      "lat", _lat_eval),
+                      "lat", _lat_eval, metrics="lat"),
     "lat_label": Stage("lat_label", "label every episode's frame pairs with latent action codes",
                        "lat", _lat_label),
 }

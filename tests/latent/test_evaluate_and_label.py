@@ -47,7 +47,7 @@ def test_lat_eval_reports_every_metric_per_variant_and_pictures(trained):
     assert "a3c_vs_genie" in metrics["comparison"]
     for name in ("reconstructions.png", "transfer.png", "latent_space.png"):
         assert (root / "reports/lat" / name).stat().st_size > 1000
-    assert json.loads((root / "metrics/lat_eval.json").read_text())["held_out_episodes"] == 4
+    assert json.loads((root / "metrics/lat.json").read_text())["held_out_episodes"] == 4
 
 
 def test_lat_label_codes_every_pair_of_every_episode(trained):
