@@ -25,10 +25,12 @@ written, and an error names the file and the key.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import logging
 import re
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -124,7 +126,8 @@ def _suite_from(*names: str) -> str:
 def _suite_bddl_files(suite: str) -> tuple[str, ...]:
     from vivla.sim.env import _benchmark
 
-    bench = _benchmark().get_benchmark_dict()[suite]()
+    with contextlib.redirect_stdout(sys.stderr):  # LIBERO prints; keep stdout for results
+        bench = _benchmark().get_benchmark_dict()[suite]()
     return tuple(bench.get_task(i).bddl_file for i in range(bench.n_tasks))
 
 
