@@ -5,6 +5,9 @@
     vivla -p params.paper.yaml -s demos.workers=1 demos
     vivla params check [FILE]     validate a params file
     vivla data info STORE         summarize an episode store
+    vivla data import-libero FILE... --out STORE       LIBERO HDF5 demos -> store
+    vivla data import-lerobot DIR --out STORE --camera SRC=DST ...   LeRobot v3.0 -> store
+    vivla data export-lerobot STORE --out DIR          store -> LeRobot v3.0 dataset
 """
 
 from __future__ import annotations
@@ -36,12 +39,84 @@ def build_parser() -> argparse.ArgumentParser:
     p_params = sub.add_parser("params", help="validate a params file")
     p_params.add_argument("action", choices=["check"])
     p_params.add_argument("file", nargs="?", default=None)
-    p_data = sub.add_parser("data", help="inspect an episode store")
-    p_data.add_argument("action", choices=["info", "sheet"],
-                        help="info: counts as JSON; sheet: contact-sheet PNG (--out)")
-    p_data.add_argument("store", help="path of the store folder")
-    p_data.add_argument("--out", default=None, help="PNG path for 'sheet' (default: STORE.png)")
+    p_data = sub.add_parser("data", help="inspect, import and export episode stores")
+    data_sub = p_data.add_subparsers(dest="action", metavar="ACTION", required=True)
+    for action, help_text in (("info", "counts as JSON"), ("sheet", "contact-sheet PNG (--out)")):
+        p = data_sub.add_parser(action, help=help_text, description=help_text)
+        p.add_argument("store", help="path of the store folder")
+        p.add_argument("--out", default=None, help="PNG path for 'sheet' (default: STORE.png)")
+    _add_data_io_parsers(data_sub)
     return parser
+
+
+# -- vivla data import-libero | import-lerobot | export-lerobot ----------------------------------
+DATA_IO_ACTIONS = ("import-libero", "import-lerobot", "export-lerobot")
+
+
+def _add_data_io_parsers(data_sub: argparse._SubParsersAction) -> None:
+    def common(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--out", required=True, help="output folder (written atomically)")
+        p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+
+    def meta(p: argparse.ArgumentParser, embodiment: str | None) -> None:
+        p.add_argument("--embodiment", default=embodiment,
+                       help=f"vivla/embodiment of the episodes (default: {embodiment or 'from the data'})")
+        p.add_argument("--role", default=None, help="vivla/role: agent or expert (default: agent)")
+        p.add_argument("--suite", default=None, help="vivla/suite (default: from the file names)")
+        p.add_argument("--split", default=None, help="vivla/split (default: train)")
+
+    p = data_sub.add_parser("import-libero", help="import LIBERO HDF5 demo files into a store")
+    p.add_argument("files", nargs="+", metavar="FILE", help="LIBERO *_demo.hdf5 files")
+    common(p)
+    meta(p, "Panda")
+    p.add_argument("--fps", type=float, default=None,
+                   help="frame rate (default: env_args control_freq, else 20)")
+    p.add_argument("--no-flip", action="store_true", help="keep the images as stored (upside down)")
+    p = data_sub.add_parser("import-lerobot", help="import a LeRobot v3.0 dataset folder into a store")
+    p.add_argument("folder", metavar="DIR", help="LeRobot v3.0 dataset folder")
+    common(p)
+    meta(p, None)
+    p.add_argument("--camera", action="append", default=None, metavar="SRC=DST",
+                   help="map an image feature to a store camera, e.g. "
+                        "observation.images.front=agentview (repeatable)")
+    p.add_argument("--state-key", default="observation.state")
+    p.add_argument("--action-key", default="action")
+    p.add_argument("--extra", action="append", default=[], metavar="KEY",
+                   help="also import this numeric feature as an extra column (repeatable)")
+    p = data_sub.add_parser("export-lerobot", help="export a store as a LeRobot v3.0 dataset")
+    p.add_argument("store", help="path of the store folder")
+    common(p)
+
+
+def _run_data_io(args: argparse.Namespace) -> int:
+    from vivla.data.store import StoreError
+
+    try:
+        if args.action == "export-lerobot":
+            from vivla.data.io.lerobot_export import export_lerobot
+
+            print(export_lerobot(args.store, args.out, overwrite=args.overwrite))
+            return 0
+        meta = {"embodiment": args.embodiment, "role": args.role, "suite": args.suite,
+                "split": args.split}
+        if args.action == "import-libero":
+            from vivla.data.io.libero_hdf5 import import_libero_hdf5
+
+            meta = {k: v for k, v in meta.items() if v is not None}
+            store = import_libero_hdf5(args.files, args.out, fps=args.fps, flip=not args.no_flip,
+                                       overwrite=args.overwrite, **meta)
+        else:
+            from vivla.data.io.lerobot_import import import_lerobot, parse_camera_mapping
+
+            cameras = None if args.camera is None else parse_camera_mapping(args.camera)
+            store = import_lerobot(args.folder, args.out, cameras=cameras,
+                                   state_key=args.state_key, action_key=args.action_key,
+                                   extra_keys=args.extra, overwrite=args.overwrite, **meta)
+        print(json.dumps(store.summary(), indent=2))
+    except StoreError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    return 0
 
 
 def run_stage(name: str, params_file: str | None, overrides: list[str], root: Path) -> dict:
@@ -70,6 +145,8 @@ def main(argv: list[str] | None = None) -> int:
             params = load_params(args.file or args.params, args.set)
             print(f"ok: {args.file or args.params or 'params.yaml'} (scale={params.scale})")
             return 0
+        if args.command == "data" and args.action in DATA_IO_ACTIONS:
+            return _run_data_io(args)
         if args.command == "data":
             from vivla.data.store import EpisodeStore, StoreError
 
