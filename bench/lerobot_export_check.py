@@ -2,6 +2,7 @@
 
     bash bench/lerobot_venv.sh                       # once: throwaway venv with lerobot 0.4.4
     PYTHONPATH=src /tmp/lerobot-venv/bin/python bench/lerobot_export_check.py [STORE] [--out DIR]
+        [--stride K]
 
 Without STORE a tiny store is made here (a LIBERO-layout HDF5 file with 2 demos
 imported by ``import_libero_hdf5``). The store is exported with
@@ -57,6 +58,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("store", nargs="?", help="episode store (default: a tiny one made here)")
     ap.add_argument("--out", help="export folder (default: a temporary folder)")
+    ap.add_argument("--stride", type=int, default=1,
+                    help="compare every STRIDE-th frame of an episode, plus its first and last "
+                         "(LeRobot takes ~0.2-0.8 s per item on a big store on 2 cores)")
     args = ap.parse_args()
     try:
         import lerobot
@@ -97,7 +101,7 @@ def main() -> int:
         if (lr_ep["dataset_from_index"], lr_ep["dataset_to_index"]) != (lo, hi):
             problems.append(f"episode {e} boundaries")
         ep = store.load_episode(e)
-        for f in range(ep.length):
+        for f in sorted({*range(0, ep.length, max(args.stride, 1)), ep.length - 1}):
             item = ds[lo + f]
             if item["task"] != ep.task:
                 problems.append(f"frame {lo + f}: task {item['task']!r}")

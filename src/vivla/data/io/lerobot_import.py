@@ -273,7 +273,8 @@ def _decode_image(value: dict[str, Any] | None, root: Path, path: Path, key: str
     except InputError:
         raise
     except Exception as err:
-        raise InputError(f"{path}: key '{key}' row {row} is not a readable image ({err})") from None
+        why = str(err).split(" <")[0]  # Pillow appends the BytesIO's repr
+        raise InputError(f"{path}: key '{key}' row {row} is not a readable image ({why})") from None
 
 
 def _decode_video(path: Path, key: str, times: np.ndarray, tol: float) -> np.ndarray:
