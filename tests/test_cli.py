@@ -51,4 +51,5 @@ def test_data_sheet_writes_a_png(tmp_path):
     out = tmp_path / "sheet.png"
     assert main(["data", "sheet", str(tmp_path / "store"), "--out", str(out)]) == 0
     with Image.open(out) as img:
-        assert img.size == (16 * 6, (12 + 14) * 2)
+        # a row per task, a block per embodiment: 5 thumbnails 64 px wide (12x16 frames -> 48 high)
+        assert img.size == (2 * (5 * 64 + 6), 14 + 2 * (48 + 14))
