@@ -43,6 +43,20 @@ def test_data_info(tmp_path, capsys):
     assert "episode store not found" in capsys.readouterr().err
 
 
+def test_data_info_applies_the_params_split(tmp_path, capsys):
+    rng = np.random.default_rng(0)
+    write(tmp_path / "store", [
+        make_episode(rng, 4, "put the bowl on the plate", suite="libero_goal", suite_task_index=8),
+        make_episode(rng, 4, "put the bowl on the stove", suite="libero_goal", suite_task_index=1),
+        make_episode(rng, 4, "Put the bowl on the plate")])  # no LIBERO metadata
+    params = tmp_path / "p.yaml"
+    params.write_text("split:\n  unseen: {libero_goal: [8]}\n")
+    assert main(["-p", str(params), "data", "info", str(tmp_path / "store")]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary[f"split ({params})"] == {"seen": 1, "unseen": 2}
+    assert summary["tasks_by_embodiment"] == {"Panda": 3}
+
+
 def test_data_sheet_writes_a_png(tmp_path):
     from PIL import Image
 

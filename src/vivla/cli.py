@@ -136,6 +136,24 @@ def run_stage(name: str, params_file: str | None, overrides: list[str], root: Pa
     return metrics
 
 
+def _info(store, args) -> dict:
+    """The store's counts, plus seen / unseen as the params file's split would apply it."""
+    from vivla.data.split import TaskSplit
+
+    summary = store.summary()
+    path = args.params or "params.yaml"
+    if not Path(path).exists():
+        return summary
+    split = TaskSplit(load_params(path, args.set).split)
+    counts: dict[str, int] = {}
+    for ep in store.episodes:
+        task = int(ep["vivla/suite_task_index"])
+        name = split.of(ep["vivla/suite"] or None, task if task >= 0 else None, ep["tasks"][0])
+        counts[name] = counts.get(name, 0) + 1
+    summary[f"split ({path})"] = dict(sorted(counts.items()))
+    return summary
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
@@ -158,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
                     out = args.out or f"{str(args.store).rstrip('/')}.png"
                     print(contact_sheet(store, out))
                 else:
-                    print(json.dumps(store.summary(), indent=2))
+                    print(json.dumps(_info(store, args), indent=2))
             except StoreError as err:
                 print(f"error: {err}", file=sys.stderr)
                 return 1

@@ -9,7 +9,9 @@ the privileged scripted demonstrator.
 
 from __future__ import annotations
 
+import contextlib
 import os
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -67,9 +69,15 @@ def _benchmark():
     return benchmark
 
 
+def _suite(suite: str):
+    # LIBERO prints "[info] using task orders ..." on stdout; keep stdout for our output (JSON).
+    with contextlib.redirect_stdout(sys.stderr):
+        return _benchmark().get_benchmark_dict()[suite]()
+
+
 def task_info(suite: str, task_index: int) -> TaskInfo:
     """Name, instruction and BDDL file of a task, without building a simulator."""
-    bench = _benchmark().get_benchmark_dict()[suite]()
+    bench = _suite(suite)
     task = bench.get_task(task_index)
     from libero.libero import get_libero_path
 
@@ -79,7 +87,7 @@ def task_info(suite: str, task_index: int) -> TaskInfo:
 
 def init_states(suite: str, task_index: int) -> np.ndarray:
     """LIBERO's fixed initial states of a task (50 per task), as flattened MuJoCo states."""
-    bench = _benchmark().get_benchmark_dict()[suite]()
+    bench = _suite(suite)
     return np.asarray(bench.get_task_init_states(task_index))
 
 
