@@ -82,3 +82,19 @@ def test_discriminator_step_gets_real_and_fake_gradients():
     d_loss.backward()
     assert model.discriminator.global_head[0].weight.grad.abs().sum() > 0
     assert model.decoder.code_proj.weight.grad is None   # fakes are detached for D
+
+
+@pytest.mark.parametrize("overrides", [{"discriminator": "none"}, {"discriminator": "local"},
+                                       {"discriminator": "local_global"}, {"buffer_batches": 0}])
+def test_every_ablation_trains_through_the_same_code_path(overrides):
+    torch.manual_seed(0)
+    model = LatentActionTokenizer(small_config(**overrides))
+    x, y = frames()
+    buf = LatentActionBuffer(model.config.buffer_batches)
+    for _ in range(2):
+        step = generator_step(model, x, y, buf)
+        step.loss.backward()
+        buf.push(step.indices, torch.zeros(4, dtype=torch.long))
+    assert ("loss/gan_generator" in step.metrics) == (overrides.get("discriminator") != "none")
+    assert len(buf) == min(2, model.config.buffer_batches)
+    assert torch.isfinite(step.loss)
