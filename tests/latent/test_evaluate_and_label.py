@@ -44,6 +44,8 @@ def test_lat_eval_reports_every_metric_per_variant_and_pictures(trained):
         assert m["cross_embodiment_pairs"] == 2            # (task down, init 0 and 1)
         assert 0 <= m["cross_embodiment_agreement"] <= 1 and 0 <= m["agreement_chance"] <= 1
         assert np.isfinite(m["psnr"]) and np.isfinite(m["psnr_copy"])
+        assert all(np.isfinite(m[f"aligned_psnr_{k}"])
+                   for k in ("transfer", "own_code", "shuffled_code"))
     assert "a3c_vs_genie" in metrics["comparison"]
     for name in ("reconstructions.png", "transfer.png", "latent_space.png"):
         assert (root / "reports/lat" / name).stat().st_size > 1000

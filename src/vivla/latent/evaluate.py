@@ -15,7 +15,12 @@ each variant:
   ``agreement_chance`` is the same count with the UR5e times shuffled;
 - ``transfer_consistency``: the code of a Panda frame pair applied to a UR5e
   frame (and the reverse), re-encoded from (frame, generated frame): share of
-  tokens that come back (the measurable form of the paper's Fig. 3a).
+  tokens that come back;
+- ``aligned_psnr_transfer``: the paper's Fig. 3a with a ground truth. A Panda
+  code at a task stage decoded onto the UR5e frame at the same stage (DTW) and
+  compared with the UR5e's real next frame (and the reverse); bracketed by
+  ``aligned_psnr_own_code`` (the robot's own codes) and
+  ``aligned_psnr_shuffled_code`` (the other robot's codes at random stages).
 
 Pictures in ``lat.report_dir``: reconstruction grid, transfer grid, and a 2-D
 PCA of the latent actions coloured by embodiment (the paper's Fig. 3b).
@@ -75,13 +80,39 @@ class EpisodeCodes:
         self.frames = frames
 
 
-def cross_embodiment_agreement(a: EpisodeCodes, b: EpisodeCodes,
-                               rng: np.random.Generator) -> tuple[float, float]:
+def aligned_anchors(a: EpisodeCodes, b: EpisodeCodes) -> tuple[np.ndarray, np.ndarray]:
+    """Anchor indices of a and b at the same stage of the task (DTW on eef positions)."""
     path = dtw_path(a.eef, b.eef)
     ia, ib = (np.array(p) for p in zip(*path, strict=True))
+    return ia, ib
+
+
+def cross_embodiment_agreement(a: EpisodeCodes, b: EpisodeCodes,
+                               rng: np.random.Generator) -> tuple[float, float]:
+    ia, ib = aligned_anchors(a, b)
     agree = float((a.codes[ia] == b.codes[ib]).mean())
     chance = float((a.codes[ia] == b.codes[rng.permutation(ib)]).mean())
     return agree, chance
+
+
+@torch.no_grad()
+def aligned_transfer_psnr(model: LatentActionTokenizer, src: EpisodeCodes, dst: EpisodeCodes,
+                          horizon: int, rng: np.random.Generator) -> dict[str, float]:
+    """Decode src's codes onto dst's frames at aligned times; compare with dst's real future.
+
+    The real I_{t+H} of the other robot at the same task stage is the ground truth
+    of a transferred motion: ``transfer`` should approach ``own_code`` (dst's own
+    codes, an upper bound) and beat ``shuffled_code`` (src codes at random times).
+    """
+    i_src, i_dst = aligned_anchors(src, dst)
+    t = torch.as_tensor(dst.anchors[i_dst])
+    frame, future = dst.frames[t], dst.frames[t + horizon]
+    src_codes = torch.as_tensor(src.codes[i_src])
+    own = torch.as_tensor(dst.codes[i_dst])
+    shuffled = src_codes[torch.as_tensor(rng.permutation(len(src_codes)))]
+    return {name: psnr(model.decode_codes(frame, codes), future).item()
+            for name, codes in (("transfer", src_codes), ("own_code", own),
+                                ("shuffled_code", shuffled))}
 
 
 @torch.no_grad()
@@ -130,7 +161,7 @@ def evaluate_variant(model: LatentActionTokenizer, data: FramePairs, held_out: p
 
     # Cross-embodiment agreement on (task, init state) with both robots held out.
     stores: dict[str, EpisodeStore] = {}
-    agree, chance = [], []
+    agree, chance, transfer = [], [], []
     crng = np.random.default_rng(rng_seed)
     for _, rows in held_out[held_out.init_state_index >= 0].groupby(
             ["instruction_id", "init_state_index"]):
@@ -146,9 +177,14 @@ def evaluate_variant(model: LatentActionTokenizer, data: FramePairs, held_out: p
         a, c = cross_embodiment_agreement(codes[0], codes[1], crng)
         agree.append(a)
         chance.append(c)
+        for src, dst in ((codes[0], codes[1]), (codes[1], codes[0])):
+            transfer.append(aligned_transfer_psnr(model, src, dst, lat.horizon, crng))
     metrics["cross_embodiment_pairs"] = len(agree)
     metrics["cross_embodiment_agreement"] = float(np.mean(agree)) if agree else None
     metrics["agreement_chance"] = float(np.mean(chance)) if chance else None
+    for key in ("transfer", "own_code", "shuffled_code"):
+        metrics[f"aligned_psnr_{key}"] = (float(np.mean([t[key] for t in transfer]))
+                                          if transfer else None)
     pictures = {"x": x[:6], "y": y[:6], "recon": out.reconstruction[:6].clamp(0, 1),
                 "z_e": out.z_e.flatten(1).numpy(), "embodiment": emb.numpy(), "names": names}
     return metrics, pictures
@@ -272,7 +308,7 @@ def run_lat_eval(params: Params, root: Path, tracker=None) -> dict[str, Any]:
                 key: _diff(results["variants"][names[0]].get(key),
                            results["variants"][base].get(key))
                 for key in ("cross_embodiment_agreement", "transfer_consistency",
-                            "cycle_accuracy", "psnr", "perplexity")}}
+                            "aligned_psnr_transfer", "cycle_accuracy", "psnr", "perplexity")}}
     if tracker is not None:
         for f in files:
             tracker.log_artifact(f)
