@@ -1,4 +1,4 @@
-"""Scripted, privileged demonstrator for LIBERO tasks (Panda, OSC_POSE delta actions).
+"""Scripted, privileged demonstrator for LIBERO tasks (Panda or UR5e, OSC_POSE delta actions).
 
 The demonstrator reads object, region and gripper poses straight from the
 MuJoCo simulator each step and drives LIBERO's OSC controller towards waypoints
@@ -31,16 +31,56 @@ POS_SCALE = 0.05
 ROT_SCALE = 0.5
 GRIP_OPEN, GRIP_CLOSE = -1.0, 1.0
 
-# Panda gripper geometry (measured): the grip site sits between the finger pads,
-# fingertips reach ~1 cm below it and the palm starts ~3.5 cm above it.
-MAX_GRASP_WIDTH = 0.072      # widest object side the open fingers straddle safely
-FINGER_GAP = 0.076           # inner distance between the open finger pads
-FINGERTIP_BELOW_SITE = 0.010
-FINGER_DEPTH = 0.035         # how far below an object's top the grip site may go (palm clear)
 
 
 class UnsupportedTaskError(ValueError):
     """The BDDL goal has a predicate (or object) this demonstrator cannot plan."""
+
+
+@dataclass(frozen=True)
+class GripperGeometry:
+    """Parallel-jaw gripper dimensions the planner needs, in the grip-site frame (metres).
+
+    Frame convention (same for every gripper here, checked in the MuJoCo models): the
+    grip site sits between the finger pads, its x axis is the finger-closing axis and
+    its z axis the approach direction, so ``down_mat`` serves all of them. Footprints
+    are in the grasp frame (u: closing axis, v: across it), measured from the collision
+    geoms of the open gripper (``bench/gripper_geometry.py``) plus a few mm of margin.
+    """
+
+    max_grasp_width: float       # widest object side the open fingers straddle safely
+    finger_gap: float            # inner distance between the open finger pads
+    fingertip_below_site: float  # lowest fingertip point below the site (open or closing)
+    finger_depth: float          # how far below an object's top the grip site may go (palm clear)
+    hand_half: tuple[float, float]    # half-extents (u, v) of everything above hand_bottom
+    hand_bottom: float                # the palm/knuckles start this far above the site
+    finger_span: tuple[float, float]  # the open fingers below hand_bottom reach from..to along u
+    finger_half_v: float              # and this far across
+
+
+# Panda: fingertips reach ~1 cm below the site and the palm starts ~3 cm above it; the palm
+# is ~21 cm long along u; the open fingers reach from 3 to 7 cm along u and ~1.3 cm across.
+PANDA = GripperGeometry(max_grasp_width=0.072, finger_gap=0.076, fingertip_below_site=0.010,
+                        finger_depth=0.035, hand_half=(0.105, 0.038), hand_bottom=0.03,
+                        finger_span=(0.030, 0.070), finger_half_v=0.013)
+# Robotiq 2F-85 (UR5e's default): pads 9.9 cm apart when open (inner-finger links at
+# +-4.8 cm); the tips dip to 1.1 cm below the site while closing; knuckles and outer
+# links reach +-7.5 cm along u from 4.2 cm above the site, the base +-3.75 cm across
+# from 5.5 cm up; the fingers below 4.2 cm span 4.8..7.5 cm along u, +-1.35 cm across.
+ROBOTIQ_85 = GripperGeometry(max_grasp_width=0.088, finger_gap=0.096, fingertip_below_site=0.012,
+                             finger_depth=0.040, hand_half=(0.077, 0.039), hand_bottom=0.042,
+                             finger_span=(0.046, 0.077), finger_half_v=0.014)
+GRIPPER_GEOMETRY = {"PandaGripper": PANDA, "Robotiq85Gripper": ROBOTIQ_85}
+
+
+def gripper_geometry(gripper_class: str) -> GripperGeometry:
+    """Geometry of a robosuite gripper, by its model class name (e.g. ``Robotiq85Gripper``)."""
+    try:
+        return GRIPPER_GEOMETRY[gripper_class]
+    except KeyError:
+        raise UnsupportedTaskError(
+            f"no gripper geometry for {gripper_class!r}; known: {', '.join(GRIPPER_GEOMETRY)}"
+        ) from None
 
 
 # The demonstrator's noise knobs are the validated params model itself (params.yaml demos.noise).
@@ -80,10 +120,13 @@ class Scene:
         self.sim = env.sim
         self.model = self.sim.model._model
         self.data = self.sim.data._data
+        gripper = self.rs.robots[0].gripper
+        self.gripper = gripper_geometry(type(gripper).__name__)
         self._grip_site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE,
-                                            self.rs.robots[0].gripper.important_sites["grip_site"])
+                                            gripper.important_sites["grip_site"])
+        # All finger joints (Robotiq: 6, of which 2 actuated, the rest coupled by tendons).
         self._finger_qpos = [self.model.jnt_qposadr[self.model.joint(j).id]
-                             for j in self.rs.robots[0].gripper.joints]
+                             for j in gripper.joints]
         self._geoms: dict[str, np.ndarray] = {}
 
     # -- robot ------------------------------------------------------------------------
@@ -177,7 +220,8 @@ def down_mat(close_yaw: float) -> np.ndarray:
     """Gripper pointing down, fingers closing along the horizontal angle ``close_yaw``.
 
     The grip site's x axis is the finger-closing axis and its z axis the approach
-    direction (Panda default: closing along world y, i.e. yaw pi/2).
+    direction (Panda home pose: closing along world y, i.e. yaw pi/2; UR5e with the
+    Robotiq 85: along world x, yaw 0).
     """
     c, s = math.cos(close_yaw), math.sin(close_yaw)
     return np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
@@ -290,19 +334,13 @@ def _inside_hull(hull: np.ndarray, q: np.ndarray) -> bool:
     return bool(np.all(_cross2(edges, q - hull) >= 0))
 
 
-# Panda hand footprints in the grasp frame (u: closing axis, v: across), from collision boxes:
-# the palm is ~21 cm long along u and starts ~3 cm above the grip site; the open fingers
-# reach from 3 to 7 cm along u and ~1.3 cm below it.
-HAND_HALF = (0.105, 0.038)
-HAND_BOTTOM = 0.03
-FINGER_SPAN = (0.030, 0.070)
-FINGER_HALF_V = 0.013
 CLEAR_OK = 0.012   # clearance (m) to other objects that counts as free
 
 
 def _hand_clearance(scene: Scene, obj: str, point: np.ndarray, yaw: float,
                     obstacles: dict[str, tuple[np.ndarray, float]]) -> float:
     """Smallest horizontal gap between the hand/fingers at a grasp pose and other objects."""
+    g = scene.gripper
     u = np.array([math.cos(yaw), math.sin(yaw)])
     v = np.array([-u[1], u[0]])
     best = np.inf
@@ -311,14 +349,14 @@ def _hand_clearance(scene: Scene, obj: str, point: np.ndarray, yaw: float,
             continue
         rel = pts - point[:2]
         pu, pv = np.abs(rel @ u), np.abs(rel @ v)
-        if top > point[2] + HAND_BOTTOM:   # tall enough to reach the palm
-            du, dv = np.maximum(pu - HAND_HALF[0], 0), np.maximum(pv - HAND_HALF[1], 0)
+        if top > point[2] + g.hand_bottom:   # tall enough to reach the palm
+            du, dv = np.maximum(pu - g.hand_half[0], 0), np.maximum(pv - g.hand_half[1], 0)
             best = min(best, float(np.hypot(du, dv).min()))
             if _inside_hull(_convex_hull(pts), point[:2]):
                 best = 0.0
-        if top > point[2] - FINGERTIP_BELOW_SITE:
-            du = np.maximum(np.maximum(FINGER_SPAN[0] - pu, pu - FINGER_SPAN[1]), 0)
-            dv = np.maximum(pv - FINGER_HALF_V, 0)
+        if top > point[2] - g.fingertip_below_site:
+            du = np.maximum(np.maximum(g.finger_span[0] - pu, pu - g.finger_span[1]), 0)
+            dv = np.maximum(pv - g.finger_half_v, 0)
             best = min(best, float(np.hypot(du, dv).min()))
     return best
 
@@ -364,7 +402,7 @@ def choose_grasp(scene: Scene, obj: str, z_grasp: float) -> GraspChoice:
         u = np.array([math.cos(yaw), math.sin(yaw)])
         v = np.array([-u[1], u[0]])
         width = float(widths[1]) if round_ish else float(np.ptp(rel @ u))
-        if width > MAX_GRASP_WIDTH:
+        if width > scene.gripper.max_grasp_width:
             continue
         # Off-centre grasps keep the finger pads (~1.5 cm wide) on the object.
         reach = 0.008 if round_ish else max(0.0, np.ptp(rel @ v) / 2 - 0.015)
@@ -407,12 +445,13 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
     ``rim_z`` is the height the carried object must clear to reach it.
     """
     scene, p = ctx.scene, ctx.params
+    g = scene.gripper
     for attempt in range(retries + 1):
         local = scene.local_box(obj)
         box = scene.world_box(obj)
         height = box.size[2]
         # Grasp mid-height, but high enough on tall objects to keep the palm clear of the top.
-        z_rel = max(FINGERTIP_BELOW_SITE + 0.001, min(height / 2, 0.04), height - FINGER_DEPTH)
+        z_rel = max(g.fingertip_below_site + 0.001, min(height / 2, 0.04), height - g.finger_depth)
         grasp = choose_grasp(scene, obj, box.lo[2] + z_rel)
         if grasp.clearance < CLEAR_OK:
             ctx.failures.append(f"grasp of {obj} has only {grasp.clearance:.3f} m clearance")
@@ -422,7 +461,7 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
         along = np.array([-close_axis[1], close_axis[0], 0.0])
         # Horizontal grasp offset; along the closing axis it must not land a finger on the object.
         s = p.noise.grasp_offset_m
-        margin = max(0.0, (FINGER_GAP - width) / 2 - 0.003)
+        margin = max(0.0, (g.finger_gap - width) / 2 - 0.003)
         o_close = float(np.clip(p.rng.normal(0, s), -margin, margin)) if s > 0 else 0.0
         o_along = grasp.shift + (float(np.clip(p.rng.normal(0, s), -2 * s, 2 * s)) if s > 0 else 0.0)
         center_local = local.center.copy()
@@ -480,7 +519,7 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
     yield Phase("transit", lambda: (np.array([pre_place[0], pre_place[1], carry_z]), rot),
                 GRIP_CLOSE, tol=0.015, max_steps=90)
     # Keep the palm (much wider than a basket) above the rim; the object hangs below it.
-    lowest_grip_z = rim_z - HAND_BOTTOM + 0.01
+    lowest_grip_z = rim_z - g.hand_bottom + 0.01
 
     def lowered():
         t = place(hang)
@@ -533,7 +572,7 @@ def plan_goal(ctx: PlanContext, goal_state: list) -> list[Callable[[], Iterator[
             obj, target = args
             if not scene.has_object(obj):
                 raise UnsupportedTaskError(f"goal predicate {name!r}: {obj!r} is not a movable object")
-            if graspable_width(scene, obj) > MAX_GRASP_WIDTH:
+            if graspable_width(scene, obj) > scene.gripper.max_grasp_width:
                 raise UnsupportedTaskError(
                     f"goal predicate {name!r}: {obj!r} is too wide for a top-down grasp")
             if name == "in":

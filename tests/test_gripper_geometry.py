@@ -1,0 +1,33 @@
+"""Gripper geometry selection of the scripted demonstrator (no simulator)."""
+
+import pytest
+
+from vivla.sim.demonstrator import (
+    PANDA,
+    ROBOTIQ_85,
+    GripperGeometry,
+    UnsupportedTaskError,
+    gripper_geometry,
+)
+
+
+def test_geometry_is_chosen_by_gripper_class():
+    assert gripper_geometry("PandaGripper") is PANDA
+    assert gripper_geometry("Robotiq85Gripper") is ROBOTIQ_85
+    with pytest.raises(UnsupportedTaskError, match="'Robotiq140Gripper'"):
+        gripper_geometry("Robotiq140Gripper")
+
+
+def test_panda_numbers_are_the_measured_ones():
+    # The values the Panda demonstrator was tuned and measured with (~1.0 on libero_object).
+    assert PANDA == GripperGeometry(
+        max_grasp_width=0.072, finger_gap=0.076, fingertip_below_site=0.010, finger_depth=0.035,
+        hand_half=(0.105, 0.038), hand_bottom=0.03, finger_span=(0.030, 0.070),
+        finger_half_v=0.013)
+
+
+@pytest.mark.parametrize("g", [PANDA, ROBOTIQ_85], ids=["panda", "robotiq85"])
+def test_geometry_is_consistent(g):
+    assert g.max_grasp_width < g.finger_gap            # an object that fits leaves a margin
+    assert g.finger_span[0] <= g.finger_gap / 2 < g.finger_span[1] <= g.hand_half[0]
+    assert 0 < g.fingertip_below_site < g.hand_bottom
