@@ -88,7 +88,9 @@ def state_vector(raw_obs: dict[str, Any]) -> np.ndarray:
     from robosuite.utils.transform_utils import quat2axisangle
 
     grip = np.asarray(raw_obs["robot0_gripper_qpos"], dtype=np.float32).ravel()
-    if grip.size != 2:  # grippers with more joints (Robotiq): keep the two outer ones
+    if grip.size == 6:  # Robotiq 85, joints in model order: keep the two actuated outer knuckles
+        grip = grip[[0, 3]]        # finger_joint, right_outer_knuckle_joint (the rest are coupled)
+    elif grip.size != 2:
         grip = np.array([grip[0], grip[-1]], dtype=np.float32)
     return np.concatenate([
         np.asarray(raw_obs["robot0_eef_pos"], dtype=np.float32),
