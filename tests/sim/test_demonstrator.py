@@ -58,3 +58,16 @@ def test_unsupported_goal_names_the_predicate(env, monkeypatch):
     monkeypatch.setattr(env.robosuite_env, "parsed_problem", problem)
     with pytest.raises(UnsupportedTaskError, match="'open'"):
         ScriptedDemonstrator(env).reset()
+
+
+def test_ur5e_demo_succeeds_and_releases():
+    from vivla.sim.demonstrator import ROBOTIQ_85, DemoNoise, ScriptedDemonstrator, run_demo
+    from vivla.sim.env import EnvSpec, LiberoEnv
+
+    with LiberoEnv(EnvSpec("libero_object", 0, robot="UR5e", cameras=("agentview",),
+                           image_size=64)) as env:
+        demo = ScriptedDemonstrator(env, DemoNoise(), np.random.default_rng(0))
+        r = run_demo(env, demo, init_state_index=0, seed=0, max_steps=280, post_success_steps=30)
+        assert demo.ctx.scene.gripper is ROBOTIQ_85
+        assert r.success and env.check_success()
+        assert r.actions[-1, 6] == -1.0   # released, and the object stayed in the basket
