@@ -31,7 +31,12 @@ def run_task(suite: str, task: int, trials: int, robot: str, seed: int, max_step
              no_noise: bool, image_size: int, init_start: int = 0) -> dict:
     import numpy as np
 
-    from vivla.sim.demonstrator import DemoNoise, ScriptedDemonstrator, run_demo
+    from vivla.sim.demonstrator import (
+        DemoNoise,
+        ScriptedDemonstrator,
+        UnsupportedTaskError,
+        run_demo,
+    )
     from vivla.sim.env import SUITE_MAX_STEPS, EnvSpec, LiberoEnv
 
     env = LiberoEnv(EnvSpec(suite, task, robot=robot, image_size=image_size))
@@ -41,7 +46,13 @@ def run_task(suite: str, task: int, trials: int, robot: str, seed: int, max_step
     episodes = []
     try:
         for i in range(init_start, init_start + trials):
-            r = run_demo(env, demo, init_state_index=i, seed=seed + i, max_steps=limit)
+            try:
+                r = run_demo(env, demo, init_state_index=i, seed=seed + i, max_steps=limit)
+            except UnsupportedTaskError as e:  # counts as a failed task, the others still run
+                print(f"  task {task} init {i}: unsupported: {e}", flush=True)
+                episodes.append({"init": i, "success": False, "steps": 0, "seconds": 0.0,
+                                 "phases": [], "failures": [f"unsupported: {e}"]})
+                continue
             episodes.append({"init": i, "success": r.success, "steps": r.steps,
                              "seconds": r.seconds, "phases": demo.phase_log,
                              "failures": list(demo.ctx.failures)})

@@ -100,6 +100,9 @@ class Scene:
     def object_names(self) -> list[str]:
         return list(self.rs.objects_dict)
 
+    def fixture_names(self) -> list[str]:
+        return [f for f in getattr(self.rs, "fixtures_dict", {}) if f in self.rs.obj_body_id]
+
     def has_object(self, name: str) -> bool:
         return name in self.rs.objects_dict
 
@@ -398,8 +401,65 @@ def graspable_width(scene: Scene, obj: str) -> float:
     return float(_object_widths(scene, obj)[1][0])
 
 
+RIM_GRIP_DEPTH = 0.015   # grip site below the rim of an open-top object
+RIM_WALL = 0.006         # assumed wall thickness: the site sits this far inside the outline
+RIM_GRIP_SLACK = 0.004   # grasp noise across the wall, small so both fingers stay on their side
+
+
+def is_open_top(scene: Scene, obj: str) -> bool:
+    """Nothing tall stands at the middle of the footprint: a bowl or plate (graspable by its rim)."""
+    ids = scene._collision_geoms(obj)
+    box = scene.world_box(obj)
+    c = footprint(scene, obj).mean(0)
+    for g in ids:
+        lo, hi = _geom_box(scene, g)
+        if np.all(lo[:2] <= c + 0.005) and np.all(hi[:2] >= c - 0.005) \
+                and hi[2] > box.lo[2] + 0.5 * box.size[2]:
+            return False
+    return True
+
+
+def _geom_box(scene: Scene, g: int) -> tuple[np.ndarray, np.ndarray]:
+    aabb = scene.model.geom_aabb[g]
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    w = (aabb[:3] + signs * aabb[3:]) @ scene.data.geom_xmat[g].reshape(3, 3).T + scene.data.geom_xpos[g]
+    return w.min(0), w.max(0)
+
+
+def choose_rim_grasp(scene: Scene, obj: str, z_grasp: float) -> tuple[GraspChoice, np.ndarray]:
+    """A point on the rim with the fingers closing radially, on the freest side.
+
+    Sides facing the robot (-x) are preferred: the arm reaches them without
+    stretching over the object.
+    """
+    outline = footprint(scene, obj)
+    center = outline.mean(0)
+    radius = float(np.median(np.linalg.norm(outline - center, axis=1)))
+    obstacles = {o: (footprint(scene, o), scene.world_box(o).hi[2])
+                 for o in scene.object_names() if o != obj}
+    # The hand reaches ~5 cm past the object's middle: open drawers and cabinets count too.
+    bottom = scene.world_box(obj).lo[2]
+    for f in scene.fixture_names():
+        top = scene.world_box(f).hi[2]
+        if top > bottom + 0.01:   # not the table the object stands on
+            obstacles[f] = (footprint(scene, f), top)
+    best = None
+    for deg in range(0, 360, 30):
+        a = math.radians(deg)
+        radial = np.array([math.cos(a), math.sin(a)])
+        point = np.array([*(center + (radius - RIM_WALL) * radial), z_grasp])
+        # The hand's long side runs radially, mostly over the object itself.
+        clearance = _hand_clearance(scene, obj, point, a, obstacles)
+        cost = (1 - math.cos(a - math.pi)) * 0.5 - min(clearance, 0.05) * 20
+        if best is None or cost < best[0]:
+            best = (cost, a, clearance, point)
+    _, a, clearance, point = best
+    return GraspChoice(_wrap_half_turn(a - math.pi / 2) + math.pi / 2, 2 * RIM_WALL, 0.0,
+                       clearance), point
+
+
 def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarray],
-                   rim_z: float, retries: int = 2) -> Iterator[Phase]:
+                   rim_z: float, retries: int = 2, rim: bool = False) -> Iterator[Phase]:
     """Top-down grasp of ``obj``, carry above obstacles, lower and release.
 
     ``place(hang)`` gives the grip-site release position for an object hanging
@@ -411,9 +471,17 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
         local = scene.local_box(obj)
         box = scene.world_box(obj)
         height = box.size[2]
-        # Grasp mid-height, but high enough on tall objects to keep the palm clear of the top.
-        z_rel = max(FINGERTIP_BELOW_SITE + 0.001, min(height / 2, 0.04), height - FINGER_DEPTH)
-        grasp = choose_grasp(scene, obj, box.lo[2] + z_rel)
+        center_local = local.center.copy()
+        if rim:
+            # Pinch the wall just below the rim: one finger inside the object, one outside.
+            z_rel = height - RIM_GRIP_DEPTH
+            grasp, rim_point = choose_rim_grasp(scene, obj, box.lo[2] + z_rel)
+            pos, mat = scene.body_pose(obj)
+            center_local = mat.T @ (rim_point - pos)
+        else:
+            # Grasp mid-height, but high enough on tall objects to keep the palm clear of the top.
+            z_rel = max(FINGERTIP_BELOW_SITE + 0.001, min(height / 2, 0.04), height - FINGER_DEPTH)
+            grasp = choose_grasp(scene, obj, box.lo[2] + z_rel)
         if grasp.clearance < CLEAR_OK:
             ctx.failures.append(f"grasp of {obj} has only {grasp.clearance:.3f} m clearance")
         yaw, width = grasp.yaw, grasp.width
@@ -422,10 +490,9 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
         along = np.array([-close_axis[1], close_axis[0], 0.0])
         # Horizontal grasp offset; along the closing axis it must not land a finger on the object.
         s = p.noise.grasp_offset_m
-        margin = max(0.0, (FINGER_GAP - width) / 2 - 0.003)
+        margin = RIM_GRIP_SLACK if rim else max(0.0, (FINGER_GAP - width) / 2 - 0.003)
         o_close = float(np.clip(p.rng.normal(0, s), -margin, margin)) if s > 0 else 0.0
         o_along = grasp.shift + (float(np.clip(p.rng.normal(0, s), -2 * s, 2 * s)) if s > 0 else 0.0)
-        center_local = local.center.copy()
 
         def grasp_point(center_local=center_local, o_close=o_close, o_along=o_along,
                         z_rel=z_rel, close_axis=close_axis, along=along):
@@ -475,7 +542,11 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
     up = scene.eef_pos()
     yield Phase("carry_up", lambda: (np.array([up[0], up[1], carry_z]), rot), GRIP_CLOSE,
                 tol=0.02, max_steps=40)
-    release = place(hang)
+    # ``place`` says where the object's origin goes (what LIBERO checks); the grip holds it
+    # off-centre (rim grasps, grasp noise), so shift the release by the measured offset.
+    held = np.zeros(3)
+    held[:2] = scene.body_pose(obj)[0][:2] - scene.eef_pos()[:2]
+    release = place(hang) - held
     pre_place = release + p.approach_offset(horizontal_only=True)
     yield Phase("transit", lambda: (np.array([pre_place[0], pre_place[1], carry_z]), rot),
                 GRIP_CLOSE, tol=0.015, max_steps=90)
@@ -483,7 +554,7 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
     lowest_grip_z = rim_z - HAND_BOTTOM + 0.01
 
     def lowered():
-        t = place(hang)
+        t = place(hang) - held
         return np.array([t[0], t[1], max(t[2], lowest_grip_z)]), rot
 
     yield Phase("lower", lowered, GRIP_CLOSE, tol=0.01, speed=0.6, align_xy=0.02, max_steps=50)
@@ -523,35 +594,72 @@ def _on_place(scene: Scene, target: str) -> Callable[[float], np.ndarray]:
 # ----------------------------------------------------------------------------------------
 
 def plan_goal(ctx: PlanContext, goal_state: list) -> list[Callable[[], Iterator[Phase]]]:
-    """One primitive per goal predicate (LIBERO goals are conjunctions)."""
+    """One primitive per goal predicate (LIBERO goals are conjunctions), in an order that works.
+
+    Knobs and drawers to open come first (a drawer must be open before anything
+    goes in; a pot on the stove would be in the way of the knob), then the
+    placements, then closing, which would shut a drawer before it is filled.
+    A drawer an ``in`` goal needs open is opened even if the goal does not say so.
+    """
+    from vivla.sim import skills  # the skills build on this module's scene and phases
+
     scene = ctx.scene
-    plan = []
+    first: list[Callable[[], Iterator[Phase]]] = []
+    middle: list[Callable[[], Iterator[Phase]]] = []
+    last: list[Callable[[], Iterator[Phase]]] = []
+    opened: set[str] = set()
     for pred in goal_state:
         name = str(pred[0]).lower()
         args = [str(a) for a in pred[1:]]
-        if name in ("in", "on") and len(args) == 2:
+        if name in ("open", "close", "turnon") and len(args) == 1:
+            art = skills.articulation(scene, args[0])
+            if name == "turnon" and not art.is_slide(scene):
+                first.append(lambda a=art: skills.turn_knob(ctx, a))
+            elif name == "open" and art.is_slide(scene):
+                opened.add(args[0])
+                first.append(lambda a=art: skills.open_drawer(ctx, a))
+            elif name == "close":
+                skill = skills.close_drawer if art.is_slide(scene) else skills.close_door
+                last.append(lambda a=art, f=skill: f(ctx, a))
+            else:
+                raise UnsupportedTaskError(f"goal predicate {name!r} on {args[0]!r} is not supported")
+        elif name in ("in", "on") and len(args) == 2:
             obj, target = args
             if not scene.has_object(obj):
                 raise UnsupportedTaskError(f"goal predicate {name!r}: {obj!r} is not a movable object")
-            if graspable_width(scene, obj) > MAX_GRASP_WIDTH:
+            rim = graspable_width(scene, obj) > MAX_GRASP_WIDTH
+            if rim and not is_open_top(scene, obj):
+                if name == "on" and scene.has_region(target) and scene.region_owner(target) is None:
+                    middle.append(lambda o=obj, t=target: skills.push_to_region(ctx, o, t))
+                    continue
                 raise UnsupportedTaskError(
                     f"goal predicate {name!r}: {obj!r} is too wide for a top-down grasp")
             if name == "in":
                 if not scene.has_region(target):
                     raise UnsupportedTaskError(f"goal predicate 'in': target {target!r} is not a region")
+                if skills.is_closed_drawer(scene, target) and target not in opened:
+                    opened.add(target)
+                    drawer = skills.articulation(scene, target)
+                    opened_box = skills.opened_drawer_box(scene, drawer)
+                    if rim and skills.blocks_grasp(scene, obj, opened_box):
+                        # The open drawer would leave no room for the hand: move the object aside.
+                        aside = skills.staging_place(scene, obj, opened_box)
+                        top = scene.world_box(obj).hi[2]
+                        first.append(lambda o=obj, pl=aside, r=top: pick_and_place(ctx, o, pl, r, rim=True))
+                    first.append(lambda a=drawer: skills.open_drawer(ctx, a))
                 owner = scene.region_owner(target)
                 place = _in_region_place(scene, target, owner)
-                rim = scene.world_box(owner).hi[2] if owner and scene.has_object(owner) \
+                rim_z = scene.world_box(owner).hi[2] if owner and scene.has_object(owner) \
                     else scene.region_box(target).hi[2]
             else:
                 if not (scene.has_region(target) or scene.has_object(target)):
                     raise UnsupportedTaskError(f"goal predicate 'on': unknown target {target!r}")
                 place = _on_place(scene, target)
-                rim = place(0.0)[2]
-            plan.append(lambda o=obj, pl=place, r=rim: pick_and_place(ctx, o, pl, r))
+                rim_z = place(0.0)[2]
+            middle.append(lambda o=obj, pl=place, r=rim_z, w=rim: pick_and_place(ctx, o, pl, r, rim=w))
         else:
             raise UnsupportedTaskError(f"goal predicate {name!r} is not supported: {pred}")
-    return plan
+    return first + middle + last
 
 
 # ----------------------------------------------------------------------------------------

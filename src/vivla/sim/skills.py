@@ -1,0 +1,460 @@
+"""Articulation skills for the scripted demonstrator: drawers, doors, knobs.
+
+Each skill is a primitive like ``pick_and_place``: a generator of waypoint
+``Phase``s that reads the articulation's joint, its moving body and that body's
+collision geoms from the live simulator (handle, door edge, knob ridge), so no
+position is hard-coded. Joint targets come from LIBERO's own articulation
+ranges, the ones its ``open`` / ``close`` / ``turnon`` predicates check.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from vivla.sim.demonstrator import (
+    GRIP_CLOSE,
+    GRIP_OPEN,
+    Box,
+    Phase,
+    PlanContext,
+    Scene,
+    UnsupportedTaskError,
+    _geom_box,
+    _hand_clearance,
+    _object_widths,
+    _wrap_half_turn,
+    down_mat,
+    footprint,
+    rot_error,
+)
+
+UP = np.array([0.0, 0.0, 1.0])
+
+
+# ----------------------------------------------------------------------------------------
+# Articulations in the simulator
+# ----------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Articulation:
+    """One joint of a fixture (a drawer's slide, a door's or knob's hinge)."""
+
+    name: str            # the BDDL name the goal uses (object or region)
+    owner: str           # the fixture or object that has the joint
+    joint: int           # MuJoCo joint id
+    body: int            # the body the joint moves
+
+    def qpos(self, scene: Scene) -> float:
+        return float(scene.data.qpos[scene.model.jnt_qposadr[self.joint]])
+
+    def is_slide(self, scene: Scene) -> bool:
+        return int(scene.model.jnt_type[self.joint]) == 2
+
+    def axis(self, scene: Scene) -> np.ndarray:
+        return scene.data.xaxis[self.joint].copy()
+
+    def anchor(self, scene: Scene) -> np.ndarray:
+        return scene.data.xanchor[self.joint].copy()
+
+    def ranges(self, scene: Scene) -> dict:
+        return scene.rs.get_object(self.owner).object_properties["articulation"]
+
+
+def articulation(scene: Scene, name: str) -> Articulation:
+    """The joint a goal's ``open`` / ``close`` / ``turnon`` argument refers to."""
+    rs = scene.rs
+    if scene.has_region(name):
+        joints = list(getattr(rs.object_sites_dict[name], "joints", []) or [])
+        owner = scene.region_owner(name)
+    else:
+        obj = rs.get_object(name)
+        joints = list(getattr(obj, "joints", []) or []) if obj is not None else []
+        owner = name
+    m = scene.model
+    ids = [m.joint(j).id for j in joints if m.jnt_type[m.joint(j).id] in (2, 3)]
+    if not ids or owner is None:
+        raise UnsupportedTaskError(f"{name!r} has no slide or hinge joint to move")
+    j = ids[0]
+    return Articulation(name, owner, j, int(m.jnt_bodyid[j]))
+
+
+def moving_geoms(scene: Scene, body: int) -> list[int]:
+    """Collision geoms of a body and its children (a drawer with its handle, a door)."""
+    m = scene.model
+    bodies = {body}
+    for b in range(body + 1, m.nbody):
+        if m.body_parentid[b] in bodies:
+            bodies.add(b)
+    return [g for g in range(m.ngeom) if m.geom_bodyid[g] in bodies
+            and (m.geom_contype[g] or m.geom_conaffinity[g])]
+
+
+def _extreme_geom(scene: Scene, geoms: list[int], direction: np.ndarray) -> Box:
+    """World box of the geom that reaches furthest along ``direction`` (a drawer's handle)."""
+    boxes = [_geom_box(scene, g) for g in geoms]
+    reach = [max(lo @ direction, hi @ direction) for lo, hi in boxes]
+    lo, hi = boxes[int(np.argmax(reach))]
+    return Box(lo, hi)
+
+
+def _range_target(ranges: dict, key: str, current: float) -> float:
+    """A joint value just inside LIBERO's range for ``key`` (open, close, turnon).
+
+    The predicates compare against the range's near end; aim a little past it,
+    short of the far end (often the joint limit).
+    """
+    lo, hi = sorted(ranges[key])
+    near, far = (lo, hi) if abs(current - lo) < abs(current - hi) else (hi, lo)
+    step = min(0.6 * abs(far - near), 0.25)
+    return near + math.copysign(step, far - near)
+
+
+def _horizontal(v: np.ndarray) -> np.ndarray:
+    v = np.array([v[0], v[1], 0.0])
+    return v / max(np.linalg.norm(v), 1e-9)
+
+
+def facing_mat(approach: np.ndarray, close_axis: np.ndarray) -> np.ndarray:
+    """Gripper pointing along ``approach`` with the fingers closing along ``close_axis``."""
+    z = approach / np.linalg.norm(approach)
+    x = close_axis - (close_axis @ z) * z
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+def _closer_mat(scene: Scene, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    cur = scene.eef_mat()
+    return a if np.linalg.norm(rot_error(a, cur)) <= np.linalg.norm(rot_error(b, cur)) else b
+
+
+# ----------------------------------------------------------------------------------------
+# Drawers
+# ----------------------------------------------------------------------------------------
+
+def _drawer(scene: Scene, art: Articulation, key: str) -> tuple[float, np.ndarray, Box]:
+    """Target joint value, the horizontal direction the drawer moves to reach it, its handle."""
+    target = _range_target(art.ranges(scene), key, art.qpos(scene))
+    move = _horizontal(art.axis(scene) * np.sign(target - art.qpos(scene)))
+    opening = move if key.endswith("open_ranges") else -move
+    handle = _extreme_geom(scene, moving_geoms(scene, art.body), opening)
+    return target, move, handle
+
+
+def _reached(scene: Scene, art: Articulation, target: float, start: float, frac: float = 1.0):
+    """Has the joint gone ``frac`` of the way from ``start`` to ``target``?"""
+    goal = start + frac * (target - start)
+    return (art.qpos(scene) - goal) * np.sign(target - start) >= 0
+
+
+def open_drawer(ctx: PlanContext, art: Articulation) -> Iterator[Phase]:
+    """Grasp the handle bar from the front (fingers closing vertically) and pull it out.
+
+    Seen from above, the gap between a handle bar and the drawer front is
+    narrower than a fingertip, so a top-down hook does not fit; a frontal grasp
+    holds the bar itself.
+    """
+    scene, p = ctx.scene, ctx.params
+    start = art.qpos(scene)
+    target, pull, handle = _drawer(scene, art, "default_open_ranges")
+    if _reached(scene, art, target, start) or abs(target - start) < 1e-4:
+        return
+    rot = _closer_mat(scene, facing_mat(-pull, UP), facing_mat(-pull, -UP))
+    along = np.cross(UP, pull)
+    s = p.noise.grasp_offset_m
+    o_along = float(np.clip(p.rng.normal(0, s), -2 * s, 2 * s)) if s > 0 else 0.0
+    body0 = scene.data.xpos[art.body].copy()
+    # Pads (centred ~4 mm behind the site) on the bar's middle; follows the drawer as it moves.
+    local = handle.center - body0 + o_along * along - 0.004 * pull
+
+    def grip_point():
+        return scene.data.xpos[art.body] + local
+
+    pre = p.approach_offset() * 0.5 + pull * 0.10
+    yield Phase("to_handle", lambda: (grip_point() + pre + UP * 0.04, rot), GRIP_OPEN,
+                tol=0.015, max_steps=90)
+    yield Phase("face_handle", lambda: (grip_point() + pull * 0.08, rot), GRIP_OPEN, tol=0.008,
+                settle=0.004, max_steps=50)
+    yield Phase("reach_handle", lambda: (grip_point(), rot), GRIP_OPEN, tol=0.005, speed=0.5,
+                max_steps=40)
+    at_handle = scene.eef_pos()
+    yield Phase("grip_handle", lambda: (at_handle, rot), GRIP_CLOSE, tol=0.0,
+                min_steps=8, max_steps=8)
+    distance = abs(target - art.qpos(scene)) + 0.03
+    end = scene.eef_pos() + pull * distance
+    yield Phase("pull", lambda: (end, rot), GRIP_CLOSE, tol=0.01, speed=0.5, max_steps=80,
+                until=lambda: _reached(scene, art, target, start))
+    if not _reached(scene, art, target, start, 0.9):
+        ctx.failures.append(f"{art.name} only reached {art.qpos(scene):.3f} of {target:.3f}")
+    here = scene.eef_pos()
+    yield Phase("let_go", lambda: (here, rot), GRIP_OPEN, tol=0.0, min_steps=6, max_steps=6)
+    yield Phase("back_off", lambda: (here + pull * 0.06, rot), GRIP_OPEN, tol=0.015,
+                max_steps=30)
+    yield from _rise(scene, here + pull * 0.06, 0.10)
+
+
+def close_drawer(ctx: PlanContext, art: Articulation) -> Iterator[Phase]:
+    """Push the handle with the closed fingers, gripper pointing down."""
+    scene, p = ctx.scene, ctx.params
+    start = art.qpos(scene)
+    target, push, handle = _drawer(scene, art, "default_close_ranges")
+    if _reached(scene, art, target, start) or abs(target - start) < 1e-4:
+        return
+    # Closing axis across the push: the fingers' thin side meets the handle.
+    yaw = math.atan2(push[1], push[0]) + math.pi / 2
+    rot = _closer_mat(scene, down_mat(yaw), down_mat(yaw + math.pi))
+    front = handle.center - push * (handle.size @ np.abs(push) / 2 + 0.02)
+    front[2] = handle.center[2]
+    front += p.approach_offset(horizontal_only=True) * np.abs(np.cross(UP, push))
+    yield Phase("above_handle", lambda: (front + UP * 0.08, rot), GRIP_CLOSE, tol=0.012,
+                max_steps=90)
+    yield Phase("lower_to_handle", lambda: (front, rot), GRIP_CLOSE, tol=0.006, speed=0.6,
+                settle=0.004, max_steps=40)
+    end = front + push * (abs(target - start) + 0.03)
+    yield Phase("push", lambda: (end, rot), GRIP_CLOSE, tol=0.008, speed=0.5, max_steps=80,
+                until=lambda: _reached(scene, art, target, start))
+    if not _reached(scene, art, target, start):
+        ctx.failures.append(f"{art.name} stopped at {art.qpos(scene):.4f}, target {target:.4f}")
+    here = scene.eef_pos()
+    yield Phase("back_off", lambda: (here - push * 0.05, rot), GRIP_CLOSE, tol=0.015,
+                max_steps=30)
+    yield from _rise(scene, here - push * 0.05, 0.08)
+
+
+def _rise(scene: Scene, base: np.ndarray, height: float) -> Iterator[Phase]:
+    """Move straight up and turn the gripper back to pointing down."""
+    top = base + UP * height
+    yield Phase("rise", lambda: (top, down_mat(math.pi / 2)), GRIP_OPEN, tol=0.02, max_steps=40)
+
+
+# ----------------------------------------------------------------------------------------
+# Doors (hinged, vertical axis)
+# ----------------------------------------------------------------------------------------
+
+def close_door(ctx: PlanContext, art: Articulation) -> Iterator[Phase]:
+    """Sweep the door shut from its outer face, the fingers leading it round the hinge."""
+    scene = ctx.scene
+    start = art.qpos(scene)
+    target = _range_target(art.ranges(scene), "default_close_ranges", start)
+    if _reached(scene, art, target, start) or abs(target - start) < 1e-4:
+        return
+    axis_z = float(np.sign(art.axis(scene)[2]) or 1.0)
+    turn = float(np.sign(target - start)) * axis_z      # world yaw direction that closes it
+    hinge = art.anchor(scene)
+    boxes = [_geom_box(scene, g) for g in moving_geoms(scene, art.body)]
+    lo = np.min([b[0] for b in boxes], 0)
+    hi = np.max([b[1] for b in boxes], 0)
+    centres = [0.5 * (b[0] + b[1]) for b in boxes]
+    far = max(centres, key=lambda c: np.linalg.norm(c[:2] - hinge[:2]))
+    angle0 = math.atan2(far[1] - hinge[1], far[0] - hinge[0])
+    radius = 0.75 * float(np.linalg.norm(far[:2] - hinge[:2]))
+    z = lo[2] + 0.6 * (hi[2] - lo[2])
+    standoff = 0.035   # site off the door's mid-plane: half the door plus the fingers
+
+    def door_angle() -> float:
+        return angle0 + (art.qpos(scene) - start) * axis_z
+
+    def pusher(lead: float) -> np.ndarray:
+        a = door_angle() + turn * lead
+        d = np.array([math.cos(a), math.sin(a), 0.0])
+        n = turn * np.cross(UP, d)   # the way the door's face moves as it closes
+        return np.array([*(hinge[:2] + radius * d[:2] - standoff * n[:2]), z])
+
+    def facing(lead: float = 0.0) -> np.ndarray:
+        return down_mat(door_angle() + turn * lead)   # fingers' thin side against the door
+
+    yield Phase("above_door", lambda: (pusher(0.0) + UP * 0.10, facing()), GRIP_CLOSE,
+                tol=0.015, max_steps=90)
+    yield Phase("beside_door", lambda: (pusher(0.0), facing()), GRIP_CLOSE, tol=0.008,
+                speed=0.6, max_steps=50)
+    yield Phase("sweep", lambda: (pusher(0.35), facing(0.2)), GRIP_CLOSE, tol=0.0, speed=0.6,
+                max_steps=120, until=lambda: _reached(scene, art, target, start))
+    if not _reached(scene, art, target, start):
+        ctx.failures.append(f"{art.name} stopped at {art.qpos(scene):.3f}, target {target:.3f}")
+    yield from _rise(scene, scene.eef_pos(), 0.08)
+
+
+# ----------------------------------------------------------------------------------------
+# Knobs
+# ----------------------------------------------------------------------------------------
+
+def turn_knob(ctx: PlanContext, art: Articulation, key: str = "default_turnon_ranges"
+              ) -> Iterator[Phase]:
+    """Grip the knob's ridge on its rotation axis and twist the wrist."""
+    scene, p = ctx.scene, ctx.params
+    start = art.qpos(scene)
+    target = _range_target(art.ranges(scene), key, start)
+    if _reached(scene, art, target, start):
+        return
+    axis = art.axis(scene)
+    anchor = art.anchor(scene)
+    boxes = [_geom_box(scene, g) for g in moving_geoms(scene, art.body)]
+    top = max(b[1][2] for b in boxes)
+    # The ridge: the geoms that stand well above the knob's base.
+    ridge = [b for b in boxes if b[1][2] > top - 0.02]
+    pts = np.concatenate([np.array([[b[0][0], b[0][1]], [b[1][0], b[1][1]],
+                                    [b[0][0], b[1][1]], [b[1][0], b[0][1]]]) for b in ridge])
+    centred = pts - pts.mean(0)
+    long_axis = np.linalg.svd(centred, full_matrices=False)[2][0]
+    yaw = math.atan2(long_axis[1], long_axis[0]) + math.pi / 2   # close across the ridge
+    base_top = min(b[1][2] for b in boxes)
+    grip = np.array([anchor[0], anchor[1], max(top - 0.012, base_top + 0.022)])
+    turn = float(np.sign(target - start)) * float(np.sign(axis[2]) or 1.0)
+    twist = abs(target - start) + 0.25
+    rot0 = _closer_mat(scene, down_mat(yaw), down_mat(yaw + math.pi))
+    yaw0 = math.atan2(rot0[1, 0], rot0[0, 0])
+    pre = p.approach_offset() * 0.5 + UP * 0.08
+    yield Phase("above_knob", lambda: (grip + pre, rot0), GRIP_OPEN, tol=0.01, settle=0.004,
+                max_steps=90)
+    yield Phase("onto_knob", lambda: (grip, rot0), GRIP_OPEN, tol=0.005, speed=0.5,
+                align_xy=0.004, max_steps=40)
+    yield Phase("grip_knob", lambda h=grip: (h, rot0), GRIP_CLOSE, tol=0.0, min_steps=8,
+                max_steps=8)
+    yield Phase("twist", lambda: (grip, down_mat(yaw0 + turn * twist)), GRIP_CLOSE, tol=0.0,
+                max_steps=60, until=lambda: _reached(scene, art, target, start))
+    if not _reached(scene, art, target, start):
+        ctx.failures.append(f"{art.name} turned to {art.qpos(scene):.3f}, target {target:.3f}")
+    here = scene.eef_pos()
+    twisted = scene.eef_mat()
+    yield Phase("release_knob", lambda: (here, twisted), GRIP_OPEN, tol=0.0, min_steps=6,
+                max_steps=6)
+    yield Phase("rise", lambda: (here + UP * 0.10, twisted), GRIP_OPEN, tol=0.02, max_steps=30)
+
+
+# ----------------------------------------------------------------------------------------
+# Pushing along the table
+# ----------------------------------------------------------------------------------------
+
+def push_to_region(ctx: PlanContext, obj: str, region: str, tries: int = 4) -> Iterator[Phase]:
+    """Slide a flat object (too wide to grasp) across the table into a region.
+
+    The closed fingers go down just above the table behind the object's edge
+    and push towards the region's centre. Where the hand would not fit behind
+    the object (a cabinet there), the push bends by up to 90 degrees and goes
+    part of the way; after each push the object is measured again.
+    """
+    scene, p = ctx.scene, ctx.params
+    goal_pred = ["on", obj, region]
+    aim = p.approach_offset(horizontal_only=True)[:2] * 0.3
+    for attempt in range(tries):
+        if scene.rs._eval_predicate(goal_pred):
+            return
+        goal = scene.region_box(region).center[:2] + aim
+        centre = scene.body_pose(obj)[0][:2]
+        gap = goal - centre
+        dist = float(np.linalg.norm(gap))
+        if dist < 0.01:
+            return
+        radius = float(_object_widths(scene, obj)[1][1]) / 2
+        z = scene.world_box(obj).lo[2] + 0.016   # fingertips ~6 mm over the table
+        obstacles = _push_obstacles(scene, obj)
+        heading = math.atan2(gap[1], gap[0])
+        chosen = None
+        for deg in (0, 15, -15, 30, -30, 45, -45, 60, -60, 75, -75, 90, -90):
+            a = heading + math.radians(deg)
+            d = np.array([math.cos(a), math.sin(a), 0.0])
+            start = np.array([*(centre - d[:2] * (radius + 0.025)), z])
+            yaw = a + math.pi / 2   # closing axis across the push: the fingers' thin side leads
+            if _hand_clearance(scene, obj, start, yaw, obstacles) >= 0.01:
+                chosen = (deg, d, start, yaw)
+                break
+        if chosen is None:
+            ctx.failures.append(f"no room behind {obj} to push it")
+            return
+        deg, push, start, yaw = chosen
+        # A bent push is a detour leg (it moves the object where the hand fits behind it).
+        length = dist if deg == 0 else 0.08
+        rot = down_mat(_wrap_half_turn(yaw - math.pi / 2) + math.pi / 2)   # least wrist turn
+        end = start + push * (length + 0.005)
+        yield Phase("above_push", lambda s=start, r=rot: (s + UP * 0.07, r), GRIP_CLOSE,
+                    tol=0.012, max_steps=80)
+        yield Phase("lower_push", lambda s=start, r=rot: (s, r), GRIP_CLOSE, tol=0.006,
+                    speed=0.6, settle=0.004, align_xy=0.006, max_steps=40)
+        yield Phase("push", lambda e=end, r=rot: (e, r), GRIP_CLOSE, tol=0.008, speed=0.4,
+                    max_steps=100, until=lambda g=goal: bool(
+                        np.linalg.norm(scene.body_pose(obj)[0][:2] - g) < 0.01))
+        here = scene.eef_pos()
+        yield Phase("lift_off", lambda h=here - push * 0.02, r=rot: (h + UP * 0.06, r),
+                    GRIP_CLOSE, tol=0.015, max_steps=25)
+        if not scene.rs._eval_predicate(goal_pred):
+            ctx.failures.append(f"push {attempt} left {obj} outside {region}")
+
+
+def _push_obstacles(scene: Scene, obj: str) -> dict:
+    """Footprints and tops of what the pushing hand must not hit (objects and fixtures)."""
+    bottom = scene.world_box(obj).lo[2]
+    names = [o for o in scene.object_names() if o != obj]
+    names += [f for f in scene.fixture_names() if scene.world_box(f).hi[2] > bottom + 0.01]
+    return {n: (footprint(scene, n), scene.world_box(n).hi[2]) for n in names}
+
+
+# ----------------------------------------------------------------------------------------
+# Making room
+# ----------------------------------------------------------------------------------------
+
+HAND_REACH = 0.11   # a rim grasp's palm reaches this far from the object's outline
+
+
+def opened_drawer_box(scene: Scene, art: Articulation) -> Box:
+    """Where the drawer will be once pulled open (its geoms moved by the travel)."""
+    target, pull, _ = _drawer(scene, art, "default_open_ranges")
+    shift = pull * abs(target - art.qpos(scene))
+    boxes = [_geom_box(scene, g) for g in moving_geoms(scene, art.body)]
+    return Box(np.min([b[0] for b in boxes], 0) + shift, np.max([b[1] for b in boxes], 0) + shift)
+
+
+def _gap_to_box(points: np.ndarray, box: Box) -> float:
+    d = np.maximum(np.maximum(box.lo[:2] - points, points - box.hi[:2]), 0.0)
+    return float(np.linalg.norm(d, axis=1).min())
+
+
+def blocks_grasp(scene: Scene, obj: str, box: Box) -> bool:
+    """Would the box be in the way of the hand grasping ``obj`` by its rim?"""
+    return _gap_to_box(footprint(scene, obj), box) < HAND_REACH
+
+
+def staging_place(scene: Scene, obj: str, keep_clear: Box):
+    """A free spot on the table near ``obj``, out of the hand's way of ``keep_clear``."""
+    centre = scene.body_pose(obj)[0][:2]
+    outline = footprint(scene, obj) - centre
+    others = [footprint(scene, o) for o in scene.object_names() if o != obj]
+    others += [footprint(scene, f) for f in scene.fixture_names()
+               if scene.world_box(f).hi[2] > scene.world_box(obj).lo[2] + 0.01]
+    robot_xy = scene.data.xpos[scene.model.body("robot0_base").id][:2]
+    best = None
+    for dist in (0.10, 0.14, 0.18):
+        for deg in range(0, 360, 20):
+            a = math.radians(deg)
+            spot = centre + dist * np.array([math.cos(a), math.sin(a)])
+            pts = outline + spot
+            free = min((_min_dist(pts, o) for o in others), default=1.0)
+            clear = _gap_to_box(pts, keep_clear)
+            reach = float(np.linalg.norm(spot - robot_xy))
+            if reach > 0.75 or reach < 0.35:
+                continue
+            score = min(free, 0.05) + min(clear, HAND_REACH + 0.02) - 0.1 * dist
+            if best is None or score > best[0]:
+                best = (score, spot)
+    spot = best[1] if best is not None else centre
+    floor = scene.world_box(obj).lo[2]
+
+    def place(hang: float) -> np.ndarray:
+        return np.array([spot[0], spot[1], floor + 0.015 + hang])
+    return place
+
+
+def _min_dist(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1)).min())
+
+
+def _floor_top(scene: Scene, obj: str) -> float:
+    """Top of the geom under the object's middle (a plate's floor), else its bottom."""
+    ids = scene._collision_geoms(obj)
+    c = scene.body_pose(obj)[0][:2]
+    bottom = scene.world_box(obj).lo[2]
+    tops = [hi[2] for lo, hi in (_geom_box(scene, g) for g in ids)
+            if np.all(lo[:2] <= c) and np.all(hi[:2] >= c) and hi[2] < bottom + 0.012]
+    return max(tops, default=bottom)
