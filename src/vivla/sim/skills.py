@@ -458,3 +458,15 @@ def _floor_top(scene: Scene, obj: str) -> float:
     tops = [hi[2] for lo, hi in (_geom_box(scene, g) for g in ids)
             if np.all(lo[:2] <= c) and np.all(hi[:2] >= c) and hi[2] < bottom + 0.012]
     return max(tops, default=bottom)
+
+
+def is_closed_drawer(scene: Scene, region: str) -> bool:
+    """A region inside a drawer that is not open (things cannot go in yet)."""
+    if not scene.has_region(region) or not getattr(scene.rs.object_sites_dict[region], "joints", None):
+        return False
+    try:
+        art = articulation(scene, region)
+    except UnsupportedTaskError:
+        return False
+    return art.is_slide(scene) and "default_open_ranges" in art.ranges(scene) \
+        and not scene.rs.object_states_dict[region].is_open()
