@@ -458,13 +458,60 @@ def choose_rim_grasp(scene: Scene, obj: str, z_grasp: float) -> tuple[GraspChoic
                        clearance), point
 
 
+KNOB_MAX = 0.03   # widest top part gripped as a knob
+
+
+def _knob_geoms(scene: Scene, obj: str) -> tuple[Box, float] | None:
+    """The small part standing highest on an object, and the surface it stands on."""
+    boxes = [_geom_box(scene, g) for g in scene._collision_geoms(obj)]
+    top = max(b[1][2] for b in boxes)
+    knob = [b for b in boxes if b[1][2] > top - 0.004]
+    rest = [b for b in boxes if b[1][2] <= top - 0.004]
+    if not rest:
+        return None
+    lo, hi = np.min([b[0] for b in knob], 0), np.max([b[1] for b in knob], 0)
+    shoulder = max(b[1][2] for b in rest)
+    if max(hi[:2] - lo[:2]) > KNOB_MAX or top - shoulder < 0.015:
+        return None
+    return Box(lo, hi), shoulder
+
+
+def choose_knob_grasp(scene: Scene, obj: str) -> tuple[GraspChoice, np.ndarray]:
+    """Fingers across the knob, fingertips just above the surface it stands on."""
+    found = _knob_geoms(scene, obj)
+    if found is None:
+        raise UnsupportedTaskError(f"{obj!r} has no knob to grip")
+    knob, shoulder = found
+    point = np.array([*knob.center[:2], shoulder + FINGERTIP_BELOW_SITE + 0.003])
+    size = knob.size
+    yaw = 0.0 if size[0] <= size[1] else math.pi / 2   # across the knob's narrow side
+    yaw = _wrap_half_turn(yaw - math.pi / 2) + math.pi / 2
+    return GraspChoice(yaw, float(min(size[:2])), 0.0, 1.0), point
+
+
+def grip_kind(scene: Scene, obj: str) -> str | None:
+    """How to hold an object: straddle it, pinch its rim, or grip its knob (None: cannot)."""
+    if graspable_width(scene, obj) <= MAX_GRASP_WIDTH:
+        return "body"
+    if is_open_top(scene, obj):
+        return "rim"
+    if _knob_geoms(scene, obj) is not None:
+        return "knob"
+    return None
+
+
 def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarray],
-                   rim_z: float, retries: int = 2, rim: bool = False) -> Iterator[Phase]:
+                   rim_z: float, retries: int = 2, grip: str = "body",
+                   align: float | None = None) -> Iterator[Phase]:
     """Top-down grasp of ``obj``, carry above obstacles, lower and release.
 
     ``place(hang)`` gives the grip-site release position for an object hanging
     ``hang`` metres below the grip site (so the primitive is target-agnostic);
-    ``rim_z`` is the height the carried object must clear to reach it.
+    ``rim_z`` is the height the carried object must clear to reach it. ``grip``:
+    "body" straddles the object, "rim" pinches the wall of a bowl or mug, "knob"
+    holds a small part on top of a wide object (a lid's knob). ``align``: a world
+    angle the object's long horizontal side is turned to (mod pi) before it is
+    lowered, for narrow compartments.
     """
     scene, p = ctx.scene, ctx.params
     for attempt in range(retries + 1):
@@ -472,12 +519,16 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
         box = scene.world_box(obj)
         height = box.size[2]
         center_local = local.center.copy()
-        if rim:
-            # Pinch the wall just below the rim: one finger inside the object, one outside.
-            z_rel = height - RIM_GRIP_DEPTH
-            grasp, rim_point = choose_rim_grasp(scene, obj, box.lo[2] + z_rel)
+        if grip in ("rim", "knob"):
+            if grip == "rim":
+                # Pinch the wall just below the rim: one finger inside the object, one outside.
+                z_rel = height - RIM_GRIP_DEPTH
+                grasp, point = choose_rim_grasp(scene, obj, box.lo[2] + z_rel)
+            else:
+                grasp, point = choose_knob_grasp(scene, obj)
+                z_rel = point[2] - box.lo[2]
             pos, mat = scene.body_pose(obj)
-            center_local = mat.T @ (rim_point - pos)
+            center_local = mat.T @ (point - pos)
         else:
             # Grasp mid-height, but high enough on tall objects to keep the palm clear of the top.
             z_rel = max(FINGERTIP_BELOW_SITE + 0.001, min(height / 2, 0.04), height - FINGER_DEPTH)
@@ -490,7 +541,7 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
         along = np.array([-close_axis[1], close_axis[0], 0.0])
         # Horizontal grasp offset; along the closing axis it must not land a finger on the object.
         s = p.noise.grasp_offset_m
-        margin = RIM_GRIP_SLACK if rim else max(0.0, (FINGER_GAP - width) / 2 - 0.003)
+        margin = RIM_GRIP_SLACK if grip != "body" else max(0.0, (FINGER_GAP - width) / 2 - 0.003)
         o_close = float(np.clip(p.rng.normal(0, s), -margin, margin)) if s > 0 else 0.0
         o_along = grasp.shift + (float(np.clip(p.rng.normal(0, s), -2 * s, 2 * s)) if s > 0 else 0.0)
 
@@ -542,6 +593,13 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
     up = scene.eef_pos()
     yield Phase("carry_up", lambda: (np.array([up[0], up[1], carry_z]), rot), GRIP_CLOSE,
                 tol=0.02, max_steps=40)
+    if align is not None:
+        long_side = _object_widths(scene, obj)[0][1]
+        turn = _wrap_half_turn(align - math.atan2(long_side[1], long_side[0]))
+        if abs(turn) > 0.1:
+            rot = down_mat(yaw + turn)
+            top = np.array([up[0], up[1], carry_z])
+            yield Phase("turn", lambda: (top, rot), GRIP_CLOSE, tol=0.02, max_steps=40)
     # ``place`` says where the object's origin goes (what LIBERO checks); the grip holds it
     # off-centre (rim grasps, grasp noise), so shift the release by the measured offset.
     held = np.zeros(3)
@@ -593,6 +651,19 @@ def _on_place(scene: Scene, target: str) -> Callable[[float], np.ndarray]:
 # Planning from the BDDL goal
 # ----------------------------------------------------------------------------------------
 
+def _spot_in(scene: Scene, region: str, place: Callable[[float], np.ndarray], k: int, n: int
+             ) -> Callable[[float], np.ndarray]:
+    """The k-th of n spots spread along a region's longer side (y if square: across the reach)."""
+    size = scene.region_box(region).size
+    axis = np.array([1.0, 0.0, 0.0]) if size[0] > 1.2 * size[1] else np.array([0.0, 1.0, 0.0])
+    span = float(size @ axis)
+    offset = (k - (n - 1) / 2) * span / n * axis
+
+    def spot(hang: float) -> np.ndarray:
+        return place(hang) + offset
+    return spot
+
+
 def plan_goal(ctx: PlanContext, goal_state: list) -> list[Callable[[], Iterator[Phase]]]:
     """One primitive per goal predicate (LIBERO goals are conjunctions), in an order that works.
 
@@ -608,6 +679,9 @@ def plan_goal(ctx: PlanContext, goal_state: list) -> list[Callable[[], Iterator[
     middle: list[Callable[[], Iterator[Phase]]] = []
     last: list[Callable[[], Iterator[Phase]]] = []
     opened: set[str] = set()
+    # Several objects going to one region get side-by-side spots instead of the same centre.
+    sharing = [str(p[2]) for p in goal_state if str(p[0]).lower() in ("in", "on") and len(p) == 3]
+    placed: dict[str, int] = {}
     for pred in goal_state:
         name = str(pred[0]).lower()
         args = [str(a) for a in pred[1:]]
@@ -627,8 +701,9 @@ def plan_goal(ctx: PlanContext, goal_state: list) -> list[Callable[[], Iterator[
             obj, target = args
             if not scene.has_object(obj):
                 raise UnsupportedTaskError(f"goal predicate {name!r}: {obj!r} is not a movable object")
-            rim = graspable_width(scene, obj) > MAX_GRASP_WIDTH
-            if rim and not is_open_top(scene, obj):
+            grip = grip_kind(scene, obj)
+            align = None
+            if grip is None:
                 if name == "on" and scene.has_region(target) and scene.region_owner(target) is None:
                     middle.append(lambda o=obj, t=target: skills.push_to_region(ctx, o, t))
                     continue
@@ -641,14 +716,19 @@ def plan_goal(ctx: PlanContext, goal_state: list) -> list[Callable[[], Iterator[
                     opened.add(target)
                     drawer = skills.articulation(scene, target)
                     opened_box = skills.opened_drawer_box(scene, drawer)
-                    if rim and skills.blocks_grasp(scene, obj, opened_box):
+                    if grip == "rim" and skills.blocks_grasp(scene, obj, opened_box):
                         # The open drawer would leave no room for the hand: move the object aside.
                         aside = skills.staging_place(scene, obj, opened_box)
                         top = scene.world_box(obj).hi[2]
-                        first.append(lambda o=obj, pl=aside, r=top: pick_and_place(ctx, o, pl, r, rim=True))
+                        first.append(lambda o=obj, pl=aside, r=top: pick_and_place(ctx, o, pl, r, grip="rim"))
                     first.append(lambda a=drawer: skills.open_drawer(ctx, a))
                 owner = scene.region_owner(target)
                 place = _in_region_place(scene, target, owner)
+                if skills.is_drawer_region(scene, target):
+                    place = skills.drawer_front_spot(scene, target, obj, place)
+                size = scene.region_box(target).size
+                if max(size[:2]) > 1.5 * min(size[:2]):   # a slot: the object's long side along it
+                    align = 0.0 if size[0] > size[1] else math.pi / 2
                 rim_z = scene.world_box(owner).hi[2] if owner and scene.has_object(owner) \
                     else scene.region_box(target).hi[2]
             else:
@@ -656,7 +736,12 @@ def plan_goal(ctx: PlanContext, goal_state: list) -> list[Callable[[], Iterator[
                     raise UnsupportedTaskError(f"goal predicate 'on': unknown target {target!r}")
                 place = _on_place(scene, target)
                 rim_z = place(0.0)[2]
-            middle.append(lambda o=obj, pl=place, r=rim_z, w=rim: pick_and_place(ctx, o, pl, r, rim=w))
+            if sharing.count(target) > 1 and scene.has_region(target):
+                k = placed.get(target, 0)
+                placed[target] = k + 1
+                place = _spot_in(scene, target, place, k, sharing.count(target))
+            middle.append(lambda o=obj, pl=place, r=rim_z, g=grip, a=align:
+                          pick_and_place(ctx, o, pl, r, grip=g, align=a))
         else:
             raise UnsupportedTaskError(f"goal predicate {name!r} is not supported: {pred}")
     return first + middle + last

@@ -137,9 +137,12 @@ def _closer_mat(scene: Scene, a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _drawer(scene: Scene, art: Articulation, key: str) -> tuple[float, np.ndarray, Box]:
     """Target joint value, the horizontal direction the drawer moves to reach it, its handle."""
-    target = _range_target(art.ranges(scene), key, art.qpos(scene))
-    move = _horizontal(art.axis(scene) * np.sign(target - art.qpos(scene)))
-    opening = move if key.endswith("open_ranges") else -move
+    ranges = art.ranges(scene)
+    target = _range_target(ranges, key, art.qpos(scene))
+    # From the ranges, not the current value: a drawer already past the target still opens outwards.
+    opening = _horizontal(art.axis(scene) * np.sign(
+        np.mean(ranges["default_open_ranges"]) - np.mean(ranges["default_close_ranges"])))
+    move = opening if key.endswith("open_ranges") else -opening
     handle = _extreme_geom(scene, moving_geoms(scene, art.body), opening)
     return target, move, handle
 
@@ -264,7 +267,8 @@ def close_door(ctx: PlanContext, art: Articulation) -> Iterator[Phase]:
         return np.array([*(hinge[:2] + radius * d[:2] - standoff * n[:2]), z])
 
     def facing(lead: float = 0.0) -> np.ndarray:
-        return down_mat(door_angle() + turn * lead)   # fingers' thin side against the door
+        yaw = door_angle() + turn * lead   # closing axis along the door: thin side against it
+        return down_mat(_wrap_half_turn(yaw - math.pi / 2) + math.pi / 2)
 
     yield Phase("above_door", lambda: (pusher(0.0) + UP * 0.10, facing()), GRIP_CLOSE,
                 tol=0.015, max_steps=90)
@@ -460,13 +464,34 @@ def _floor_top(scene: Scene, obj: str) -> float:
     return max(tops, default=bottom)
 
 
-def is_closed_drawer(scene: Scene, region: str) -> bool:
-    """A region inside a drawer that is not open (things cannot go in yet)."""
+def is_drawer_region(scene: Scene, region: str) -> bool:
+    """A region inside a drawer (a site moved by a slide joint with open/close ranges)."""
     if not scene.has_region(region) or not getattr(scene.rs.object_sites_dict[region], "joints", None):
         return False
     try:
         art = articulation(scene, region)
     except UnsupportedTaskError:
         return False
-    return art.is_slide(scene) and "default_open_ranges" in art.ranges(scene) \
-        and not scene.rs.object_states_dict[region].is_open()
+    return art.is_slide(scene) and "default_open_ranges" in art.ranges(scene)
+
+
+def is_closed_drawer(scene: Scene, region: str) -> bool:
+    """A region inside a drawer that is not open (things cannot go in yet)."""
+    return is_drawer_region(scene, region) and not scene.rs.object_states_dict[region].is_open()
+
+
+def drawer_front_spot(scene: Scene, region: str, obj: str, place):
+    """Shift a release point in a drawer towards its open end.
+
+    The drawer's back half is under the cabinet's next front panel; an object
+    lowered there hits it.
+    """
+    art = articulation(scene, region)
+    _, pull, _ = _drawer(scene, art, "default_open_ranges")
+    half = float(scene.region_box(region).size @ np.abs(pull)) / 2
+    radius = float(_object_widths(scene, obj)[1][1]) / 2
+    shift = pull * max(0.0, half - radius - 0.012)
+
+    def spot(hang: float) -> np.ndarray:
+        return place(hang) + shift
+    return spot
