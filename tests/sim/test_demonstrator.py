@@ -54,7 +54,7 @@ def test_unsupported_goal_names_the_predicate(env, monkeypatch):
     from vivla.sim.demonstrator import ScriptedDemonstrator, UnsupportedTaskError
 
     env.reset(init_state_index=0, seed=0)
-    problem = dict(env.robosuite_env.parsed_problem, goal_state=[["open", "basket_1"]])
+    problem = dict(env.robosuite_env.parsed_problem, goal_state=[["turnoff", "basket_1"]])
     monkeypatch.setattr(env.robosuite_env, "parsed_problem", problem)
-    with pytest.raises(UnsupportedTaskError, match="'open'"):
+    with pytest.raises(UnsupportedTaskError, match="'turnoff'"):
         ScriptedDemonstrator(env).reset()

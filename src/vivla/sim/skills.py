@@ -216,8 +216,10 @@ def close_drawer(ctx: PlanContext, art: Articulation) -> Iterator[Phase]:
                 max_steps=90)
     yield Phase("lower_to_handle", lambda: (front, rot), GRIP_CLOSE, tol=0.006, speed=0.6,
                 settle=0.004, max_steps=40)
-    end = front + push * (abs(target - start) + 0.03)
-    yield Phase("push", lambda: (end, rot), GRIP_CLOSE, tol=0.008, speed=0.5, max_steps=80,
+    # Aim well past the closed position: the drawer's damping needs the force of a large
+    # position error; the phase ends as soon as LIBERO would call it closed.
+    end = front + push * (abs(target - start) + 0.10)
+    yield Phase("push", lambda: (end, rot), GRIP_CLOSE, tol=0.008, speed=0.8, max_steps=90,
                 until=lambda: _reached(scene, art, target, start))
     if not _reached(scene, art, target, start):
         ctx.failures.append(f"{art.name} stopped at {art.qpos(scene):.4f}, target {target:.4f}")
