@@ -573,7 +573,8 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
         eef0, bottom0 = scene.eef_pos(), scene.world_box(obj).lo[2]
         hang = eef0[2] - bottom0
         carry_z = max(scene.obstacle_top(obj), rim_z) + 0.03 + hang
-        lift_to = np.array([eef0[0], eef0[1], eef0[2] + min(0.06, carry_z - eef0[2])])
+        # Always up: an object picked from high up (a cabinet top) may be carried lower.
+        lift_to = np.array([eef0[0], eef0[1], eef0[2] + max(0.04, min(0.06, carry_z - eef0[2]))])
         yield Phase("lift", lambda t=lift_to, r=rot: (t, r), GRIP_CLOSE, tol=0.015,
                     speed=0.7, max_steps=40)
         rise_eef = scene.eef_pos()[2] - eef0[2]
@@ -591,6 +592,7 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
     hang = scene.eef_pos()[2] - scene.world_box(obj).lo[2]
     carry_z = max(scene.obstacle_top(obj), rim_z) + 0.03 + hang
     up = scene.eef_pos()
+    carry_z = max(carry_z, up[2])   # leave the support before going down to the target
     yield Phase("carry_up", lambda: (np.array([up[0], up[1], carry_z]), rot), GRIP_CLOSE,
                 tol=0.02, max_steps=40)
     if align is not None:
