@@ -143,6 +143,9 @@ class Scene:
     def object_names(self) -> list[str]:
         return list(self.rs.objects_dict)
 
+    def fixture_names(self) -> list[str]:
+        return [f for f in getattr(self.rs, "fixtures_dict", {}) if f in self.rs.obj_body_id]
+
     def has_object(self, name: str) -> bool:
         return name in self.rs.objects_dict
 
@@ -436,13 +439,117 @@ def graspable_width(scene: Scene, obj: str) -> float:
     return float(_object_widths(scene, obj)[1][0])
 
 
+RIM_GRIP_DEPTH = 0.015   # grip site below the rim of an open-top object
+RIM_WALL = 0.006         # assumed wall thickness: the site sits this far inside the outline
+RIM_GRIP_SLACK = 0.004   # grasp noise across the wall, small so both fingers stay on their side
+
+
+def is_open_top(scene: Scene, obj: str) -> bool:
+    """Nothing tall stands at the middle of the footprint: a bowl or plate (graspable by its rim)."""
+    ids = scene._collision_geoms(obj)
+    box = scene.world_box(obj)
+    c = footprint(scene, obj).mean(0)
+    for g in ids:
+        lo, hi = _geom_box(scene, g)
+        if np.all(lo[:2] <= c + 0.005) and np.all(hi[:2] >= c - 0.005) \
+                and hi[2] > box.lo[2] + 0.5 * box.size[2]:
+            return False
+    return True
+
+
+def _geom_box(scene: Scene, g: int) -> tuple[np.ndarray, np.ndarray]:
+    aabb = scene.model.geom_aabb[g]
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    w = (aabb[:3] + signs * aabb[3:]) @ scene.data.geom_xmat[g].reshape(3, 3).T + scene.data.geom_xpos[g]
+    return w.min(0), w.max(0)
+
+
+def choose_rim_grasp(scene: Scene, obj: str, z_grasp: float) -> tuple[GraspChoice, np.ndarray]:
+    """A point on the rim with the fingers closing radially, on the freest side.
+
+    Sides facing the robot (-x) are preferred: the arm reaches them without
+    stretching over the object.
+    """
+    outline = footprint(scene, obj)
+    center = outline.mean(0)
+    radius = float(np.median(np.linalg.norm(outline - center, axis=1)))
+    obstacles = {o: (footprint(scene, o), scene.world_box(o).hi[2])
+                 for o in scene.object_names() if o != obj}
+    # The hand reaches ~5 cm past the object's middle: open drawers and cabinets count too.
+    bottom = scene.world_box(obj).lo[2]
+    for f in scene.fixture_names():
+        top = scene.world_box(f).hi[2]
+        if top > bottom + 0.01:   # not the table the object stands on
+            obstacles[f] = (footprint(scene, f), top)
+    best = None
+    for deg in range(0, 360, 30):
+        a = math.radians(deg)
+        radial = np.array([math.cos(a), math.sin(a)])
+        point = np.array([*(center + (radius - RIM_WALL) * radial), z_grasp])
+        # The hand's long side runs radially, mostly over the object itself.
+        clearance = _hand_clearance(scene, obj, point, a, obstacles)
+        cost = (1 - math.cos(a - math.pi)) * 0.5 - min(clearance, 0.05) * 20
+        if best is None or cost < best[0]:
+            best = (cost, a, clearance, point)
+    _, a, clearance, point = best
+    return GraspChoice(_wrap_half_turn(a - math.pi / 2) + math.pi / 2, 2 * RIM_WALL, 0.0,
+                       clearance), point
+
+
+KNOB_MAX = 0.03   # widest top part gripped as a knob
+
+
+def _knob_geoms(scene: Scene, obj: str) -> tuple[Box, float] | None:
+    """The small part standing highest on an object, and the surface it stands on."""
+    boxes = [_geom_box(scene, g) for g in scene._collision_geoms(obj)]
+    top = max(b[1][2] for b in boxes)
+    knob = [b for b in boxes if b[1][2] > top - 0.004]
+    rest = [b for b in boxes if b[1][2] <= top - 0.004]
+    if not rest:
+        return None
+    lo, hi = np.min([b[0] for b in knob], 0), np.max([b[1] for b in knob], 0)
+    shoulder = max(b[1][2] for b in rest)
+    if max(hi[:2] - lo[:2]) > KNOB_MAX or top - shoulder < 0.015:
+        return None
+    return Box(lo, hi), shoulder
+
+
+def choose_knob_grasp(scene: Scene, obj: str) -> tuple[GraspChoice, np.ndarray]:
+    """Fingers across the knob, fingertips just above the surface it stands on."""
+    found = _knob_geoms(scene, obj)
+    if found is None:
+        raise UnsupportedTaskError(f"{obj!r} has no knob to grip")
+    knob, shoulder = found
+    point = np.array([*knob.center[:2], shoulder + scene.gripper.fingertip_below_site + 0.003])
+    size = knob.size
+    yaw = 0.0 if size[0] <= size[1] else math.pi / 2   # across the knob's narrow side
+    yaw = _wrap_half_turn(yaw - math.pi / 2) + math.pi / 2
+    return GraspChoice(yaw, float(min(size[:2])), 0.0, 1.0), point
+
+
+def grip_kind(scene: Scene, obj: str) -> str | None:
+    """How to hold an object: straddle it, pinch its rim, or grip its knob (None: cannot)."""
+    if graspable_width(scene, obj) <= scene.gripper.max_grasp_width:
+        return "body"
+    if is_open_top(scene, obj):
+        return "rim"
+    if _knob_geoms(scene, obj) is not None:
+        return "knob"
+    return None
+
+
 def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarray],
-                   rim_z: float, retries: int = 2) -> Iterator[Phase]:
+                   rim_z: float, retries: int = 2, grip: str = "body",
+                   align: float | None = None) -> Iterator[Phase]:
     """Top-down grasp of ``obj``, carry above obstacles, lower and release.
 
     ``place(hang)`` gives the grip-site release position for an object hanging
     ``hang`` metres below the grip site (so the primitive is target-agnostic);
-    ``rim_z`` is the height the carried object must clear to reach it.
+    ``rim_z`` is the height the carried object must clear to reach it. ``grip``:
+    "body" straddles the object, "rim" pinches the wall of a bowl or mug, "knob"
+    holds a small part on top of a wide object (a lid's knob). ``align``: a world
+    angle the object's long horizontal side is turned to (mod pi) before it is
+    lowered, for narrow compartments.
     """
     scene, p = ctx.scene, ctx.params
     g = scene.gripper
@@ -450,9 +557,21 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
         local = scene.local_box(obj)
         box = scene.world_box(obj)
         height = box.size[2]
-        # Grasp mid-height, but high enough on tall objects to keep the palm clear of the top.
-        z_rel = max(g.fingertip_below_site + 0.001, min(height / 2, 0.04), height - g.finger_depth)
-        grasp = choose_grasp(scene, obj, box.lo[2] + z_rel)
+        center_local = local.center.copy()
+        if grip in ("rim", "knob"):
+            if grip == "rim":
+                # Pinch the wall just below the rim: one finger inside the object, one outside.
+                z_rel = height - RIM_GRIP_DEPTH
+                grasp, point = choose_rim_grasp(scene, obj, box.lo[2] + z_rel)
+            else:
+                grasp, point = choose_knob_grasp(scene, obj)
+                z_rel = point[2] - box.lo[2]
+            pos, mat = scene.body_pose(obj)
+            center_local = mat.T @ (point - pos)
+        else:
+            # Grasp mid-height, but high enough on tall objects to keep the palm clear of the top.
+            z_rel = max(g.fingertip_below_site + 0.001, min(height / 2, 0.04), height - g.finger_depth)
+            grasp = choose_grasp(scene, obj, box.lo[2] + z_rel)
         if grasp.clearance < CLEAR_OK:
             ctx.failures.append(f"grasp of {obj} has only {grasp.clearance:.3f} m clearance")
         yaw, width = grasp.yaw, grasp.width
@@ -461,10 +580,9 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
         along = np.array([-close_axis[1], close_axis[0], 0.0])
         # Horizontal grasp offset; along the closing axis it must not land a finger on the object.
         s = p.noise.grasp_offset_m
-        margin = max(0.0, (g.finger_gap - width) / 2 - 0.003)
+        margin = RIM_GRIP_SLACK if grip != "body" else max(0.0, (g.finger_gap - width) / 2 - 0.003)
         o_close = float(np.clip(p.rng.normal(0, s), -margin, margin)) if s > 0 else 0.0
         o_along = grasp.shift + (float(np.clip(p.rng.normal(0, s), -2 * s, 2 * s)) if s > 0 else 0.0)
-        center_local = local.center.copy()
 
         def grasp_point(center_local=center_local, o_close=o_close, o_along=o_along,
                         z_rel=z_rel, close_axis=close_axis, along=along):
@@ -494,7 +612,8 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
         eef0, bottom0 = scene.eef_pos(), scene.world_box(obj).lo[2]
         hang = eef0[2] - bottom0
         carry_z = max(scene.obstacle_top(obj), rim_z) + 0.03 + hang
-        lift_to = np.array([eef0[0], eef0[1], eef0[2] + min(0.06, carry_z - eef0[2])])
+        # Always up: an object picked from high up (a cabinet top) may be carried lower.
+        lift_to = np.array([eef0[0], eef0[1], eef0[2] + max(0.04, min(0.06, carry_z - eef0[2]))])
         yield Phase("lift", lambda t=lift_to, r=rot: (t, r), GRIP_CLOSE, tol=0.015,
                     speed=0.7, max_steps=40)
         rise_eef = scene.eef_pos()[2] - eef0[2]
@@ -512,9 +631,21 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
     hang = scene.eef_pos()[2] - scene.world_box(obj).lo[2]
     carry_z = max(scene.obstacle_top(obj), rim_z) + 0.03 + hang
     up = scene.eef_pos()
+    carry_z = max(carry_z, up[2])   # leave the support before going down to the target
     yield Phase("carry_up", lambda: (np.array([up[0], up[1], carry_z]), rot), GRIP_CLOSE,
                 tol=0.02, max_steps=40)
-    release = place(hang)
+    if align is not None:
+        long_side = _object_widths(scene, obj)[0][1]
+        turn = _wrap_half_turn(align - math.atan2(long_side[1], long_side[0]))
+        if abs(turn) > 0.1:
+            rot = down_mat(yaw + turn)
+            top = np.array([up[0], up[1], carry_z])
+            yield Phase("turn", lambda: (top, rot), GRIP_CLOSE, tol=0.02, max_steps=40)
+    # ``place`` says where the object's origin goes (what LIBERO checks); the grip holds it
+    # off-centre (rim grasps, grasp noise), so shift the release by the measured offset.
+    held = np.zeros(3)
+    held[:2] = scene.body_pose(obj)[0][:2] - scene.eef_pos()[:2]
+    release = place(hang) - held
     pre_place = release + p.approach_offset(horizontal_only=True)
     yield Phase("transit", lambda: (np.array([pre_place[0], pre_place[1], carry_z]), rot),
                 GRIP_CLOSE, tol=0.015, max_steps=90)
@@ -522,7 +653,7 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
     lowest_grip_z = rim_z - g.hand_bottom + 0.01
 
     def lowered():
-        t = place(hang)
+        t = place(hang) - held
         return np.array([t[0], t[1], max(t[2], lowest_grip_z)]), rot
 
     yield Phase("lower", lowered, GRIP_CLOSE, tol=0.01, speed=0.6, align_xy=0.02, max_steps=50)
@@ -561,36 +692,100 @@ def _on_place(scene: Scene, target: str) -> Callable[[float], np.ndarray]:
 # Planning from the BDDL goal
 # ----------------------------------------------------------------------------------------
 
+def _spot_in(scene: Scene, region: str, place: Callable[[float], np.ndarray], k: int, n: int
+             ) -> Callable[[float], np.ndarray]:
+    """The k-th of n spots spread along a region's longer side (y if square: across the reach)."""
+    size = scene.region_box(region).size
+    axis = np.array([1.0, 0.0, 0.0]) if size[0] > 1.2 * size[1] else np.array([0.0, 1.0, 0.0])
+    span = float(size @ axis)
+    offset = (k - (n - 1) / 2) * span / n * axis
+
+    def spot(hang: float) -> np.ndarray:
+        return place(hang) + offset
+    return spot
+
+
 def plan_goal(ctx: PlanContext, goal_state: list) -> list[Callable[[], Iterator[Phase]]]:
-    """One primitive per goal predicate (LIBERO goals are conjunctions)."""
+    """One primitive per goal predicate (LIBERO goals are conjunctions), in an order that works.
+
+    Knobs and drawers to open come first (a drawer must be open before anything
+    goes in; a pot on the stove would be in the way of the knob), then the
+    placements, then closing, which would shut a drawer before it is filled.
+    A drawer an ``in`` goal needs open is opened even if the goal does not say so.
+    """
+    from vivla.sim import skills  # the skills build on this module's scene and phases
+
     scene = ctx.scene
-    plan = []
+    first: list[Callable[[], Iterator[Phase]]] = []
+    middle: list[Callable[[], Iterator[Phase]]] = []
+    last: list[Callable[[], Iterator[Phase]]] = []
+    opened: set[str] = set()
+    # Several objects going to one region get side-by-side spots instead of the same centre.
+    sharing = [str(p[2]) for p in goal_state if str(p[0]).lower() in ("in", "on") and len(p) == 3]
+    placed: dict[str, int] = {}
     for pred in goal_state:
         name = str(pred[0]).lower()
         args = [str(a) for a in pred[1:]]
-        if name in ("in", "on") and len(args) == 2:
+        if name in ("open", "close", "turnon") and len(args) == 1:
+            art = skills.articulation(scene, args[0])
+            if name == "turnon" and not art.is_slide(scene):
+                first.append(lambda a=art: skills.turn_knob(ctx, a))
+            elif name == "open" and art.is_slide(scene):
+                opened.add(args[0])
+                first.append(lambda a=art: skills.open_drawer(ctx, a))
+            elif name == "close":
+                skill = skills.close_drawer if art.is_slide(scene) else skills.close_door
+                last.append(lambda a=art, f=skill: f(ctx, a))
+            else:
+                raise UnsupportedTaskError(f"goal predicate {name!r} on {args[0]!r} is not supported")
+        elif name in ("in", "on") and len(args) == 2:
             obj, target = args
             if not scene.has_object(obj):
                 raise UnsupportedTaskError(f"goal predicate {name!r}: {obj!r} is not a movable object")
-            if graspable_width(scene, obj) > scene.gripper.max_grasp_width:
+            grip = grip_kind(scene, obj)
+            align = None
+            if grip is None:
+                if name == "on" and scene.has_region(target) and scene.region_owner(target) is None:
+                    middle.append(lambda o=obj, t=target: skills.push_to_region(ctx, o, t))
+                    continue
                 raise UnsupportedTaskError(
                     f"goal predicate {name!r}: {obj!r} is too wide for a top-down grasp")
             if name == "in":
                 if not scene.has_region(target):
                     raise UnsupportedTaskError(f"goal predicate 'in': target {target!r} is not a region")
+                if skills.is_closed_drawer(scene, target) and target not in opened:
+                    opened.add(target)
+                    drawer = skills.articulation(scene, target)
+                    opened_box = skills.opened_drawer_box(scene, drawer)
+                    if grip == "rim" and skills.blocks_grasp(scene, obj, opened_box):
+                        # The open drawer would leave no room for the hand: move the object aside.
+                        aside = skills.staging_place(scene, obj, opened_box)
+                        top = scene.world_box(obj).hi[2]
+                        first.append(lambda o=obj, pl=aside, r=top: pick_and_place(ctx, o, pl, r, grip="rim"))
+                    first.append(lambda a=drawer: skills.open_drawer(ctx, a))
                 owner = scene.region_owner(target)
                 place = _in_region_place(scene, target, owner)
-                rim = scene.world_box(owner).hi[2] if owner and scene.has_object(owner) \
+                if skills.is_drawer_region(scene, target):
+                    place = skills.drawer_front_spot(scene, target, obj, place)
+                size = scene.region_box(target).size
+                if max(size[:2]) > 1.5 * min(size[:2]):   # a slot: the object's long side along it
+                    align = 0.0 if size[0] > size[1] else math.pi / 2
+                rim_z = scene.world_box(owner).hi[2] if owner and scene.has_object(owner) \
                     else scene.region_box(target).hi[2]
             else:
                 if not (scene.has_region(target) or scene.has_object(target)):
                     raise UnsupportedTaskError(f"goal predicate 'on': unknown target {target!r}")
                 place = _on_place(scene, target)
-                rim = place(0.0)[2]
-            plan.append(lambda o=obj, pl=place, r=rim: pick_and_place(ctx, o, pl, r))
+                rim_z = place(0.0)[2]
+            if sharing.count(target) > 1 and scene.has_region(target):
+                k = placed.get(target, 0)
+                placed[target] = k + 1
+                place = _spot_in(scene, target, place, k, sharing.count(target))
+            middle.append(lambda o=obj, pl=place, r=rim_z, g=grip, a=align:
+                          pick_and_place(ctx, o, pl, r, grip=g, align=a))
         else:
             raise UnsupportedTaskError(f"goal predicate {name!r} is not supported: {pred}")
-    return plan
+    return first + middle + last
 
 
 # ----------------------------------------------------------------------------------------
