@@ -7,9 +7,11 @@ with a clipped proportional law (plus a little velocity damping). A task is plan
 primitive is a generator of waypoint *phases*, so it can branch on what
 happened in the simulator (e.g. re-grasp after a missed grasp).
 
-Supported now: ``in`` / ``on`` goals as ``pick_and_place`` (measured on
-libero_object). New skills (open drawer, turn on stove, ...) are new primitive
-generators plus a case in ``plan_goal``.
+Supported: ``in`` / ``on`` goals as ``pick_and_place`` (body, rim or knob
+grasp), ``on`` a table region for flat objects too wide to grasp as a push, and
+``open`` / ``close`` / ``turnon`` via the articulation skills in
+``vivla.sim.skills``; ``plan_goal`` orders them. A new skill is a primitive
+generator plus a case in ``plan_goal``.
 """
 
 from __future__ import annotations
@@ -407,7 +409,7 @@ RIM_GRIP_SLACK = 0.004   # grasp noise across the wall, small so both fingers st
 
 
 def is_open_top(scene: Scene, obj: str) -> bool:
-    """Nothing tall stands at the middle of the footprint: a bowl or plate (graspable by its rim)."""
+    """Nothing tall stands at the middle of the footprint: a bowl or mug (graspable by its rim)."""
     ids = scene._collision_geoms(obj)
     box = scene.world_box(obj)
     c = footprint(scene, obj).mean(0)
