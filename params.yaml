@@ -20,7 +20,7 @@ demos:                        # stage `demos`: scripted privileged demonstrator
   robots:                     # who executes every task; role = how pairing uses the episodes
     - {robot: Panda, role: agent, episodes_per_task: 2}    # the agent (actions are trained on)
     - {robot: UR5e, role: expert, episodes_per_task: 1}    # cross-embodiment expert videos
-  max_attempts_per_task: 4    # per robot and task
+  max_attempts_per_task: 3    # per robot and task (a failing libero_10 task costs 3 x 600 steps)
   max_steps: 400              # step limit of one attempt (after settling)
   long_max_steps: 600         # the same for libero_10 (long-horizon)
   post_success_steps: 30      # keep recording after success (release, retreat)
