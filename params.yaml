@@ -73,8 +73,8 @@ lat:                          # latent action tokenizer (A3C): lat_train, lat_ev
     codebook_size: 16         # paper: 16
     code_dim: 32
     commitment_cost: 0.25
-    dead_code_threshold: 0.03
-    usage_decay: 0.99
+    dead_code_threshold: 0.1  # restart a code whose usage share fell below 0.1 / K ...
+    usage_decay: 0.95         # ... after ~45 unused steps (0.99 / 0.03: ~350, beyond the tiny budget)
     decoder_hidden_size: 128
     decoder_layers: 2
     decoder_patch_size: 8
