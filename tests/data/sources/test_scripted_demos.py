@@ -101,20 +101,22 @@ def test_a_simulator_error_fails_one_attempt_not_the_stage(tmp_path, monkeypatch
     assert failed["error"] == "RuntimeError: mujoco: simulation unstable"
 
 
-def test_an_unsupported_task_stops_its_attempts_with_the_reason(tmp_path, monkeypatch):
+def test_an_unsupported_plan_fails_each_attempt_with_the_reason(tmp_path, monkeypatch):
     from vivla.sim.demonstrator import UnsupportedTaskError
 
     def unsupported(*args, **kwargs):
-        raise UnsupportedTaskError("goal predicate 'fold' is not supported")
+        raise UnsupportedTaskError("'moka_pot_1' has no knob to grip")
 
     monkeypatch.setattr("vivla.sim.demonstrator.run_demo", unsupported)
-    with pytest.raises(scripted_demos.DemosError, match="none of 1 attempts.*'fold'"):
-        run_stage("demos", _params_file(tmp_path, max_attempts_per_task=5), [], tmp_path)
-    records = list((tmp_path / "data/demos.partial/attempts").glob("*.json"))
-    assert len(records) == 1 and "'fold'" in json.loads(records[0].read_text())["error"]
+    with pytest.raises(scripted_demos.DemosError, match="none of 3 attempts.*no knob to grip"):
+        run_stage("demos", _params_file(tmp_path, max_attempts_per_task=3), [], tmp_path)
+    records = sorted((tmp_path / "data/demos.partial/attempts").glob("*.json"))
+    # Planning can depend on the initial state, so every attempt is made (each costs no step).
+    assert len(records) == 3
+    assert all("no knob" in json.loads(r.read_text())["error"] for r in records)
     assert not (tmp_path / "data/demos").exists()
     summary = scripted_demos.summarize(
-        [scripted_demos.AttemptRecord(**json.loads(records[0].read_text()))], 1, 1.0,
+        [scripted_demos.AttemptRecord(**json.loads(r.read_text())) for r in records], 1, 1.0,
         {"episodes": 0, "frames": 0, "bytes_per_episode": 0})
     assert summary["tasks_below_0.9"] == ["Panda/libero_object/0"]
 
@@ -143,7 +145,7 @@ def test_changed_demonstrator_code_discards_the_partial_attempts(tmp_path, monke
         raise UnsupportedTaskError("goal predicate 'fold' is not supported")
 
     monkeypatch.setattr("vivla.sim.demonstrator.run_demo", unsupported)
-    params = _params_file(tmp_path)
+    params = _params_file(tmp_path, max_attempts_per_task=1)
     for code, expected_calls in [("v1", 1), ("v1", 1), ("v2", 2)]:
         monkeypatch.setattr(scripted_demos, "code_fingerprint", lambda code=code: code)
         with pytest.raises(scripted_demos.DemosError):

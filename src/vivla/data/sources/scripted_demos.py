@@ -98,8 +98,6 @@ def record_task(job: TaskJob) -> list[AttemptRecord]:
             if not rec.success or writer.has(key):
                 records.append(rec)
                 successes += rec.success
-                if rec.error.startswith("unsupported task"):
-                    break
                 continue
         if env is None:  # built lazily: a fully resumed task needs no simulator
             env = LiberoEnv(job.spec)
@@ -110,12 +108,14 @@ def record_task(job: TaskJob) -> list[AttemptRecord]:
             result = run_demo(env, demo, init_state_index=init_index, seed=seed,
                               max_steps=job.max_steps, settle_steps=job.settle_steps,
                               post_success_steps=job.post_success_steps)
-        except UnsupportedTaskError as err:  # no attempt of this task can succeed
+        except UnsupportedTaskError as err:
+            # Planning failed before the first step: cheap, and it can depend on the initial
+            # state (e.g. which side of a moka pot is free), so the next attempt still runs.
             rec = AttemptRecord(key, job.spec.robot, suite, task, k, init_index, seed, False, 0,
                                 0.0, error=f"unsupported task: {err}")
             write_json_atomic(rec_path, asdict(rec))
             records.append(rec)
-            break
+            continue
         except Exception as err:  # a simulator error fails this attempt, not the stage
             rec = AttemptRecord(key, job.spec.robot, suite, task, k, init_index, seed, False, 0,
                                 0.0, error=f"{type(err).__name__}: {err}")
