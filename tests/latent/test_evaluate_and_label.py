@@ -46,6 +46,10 @@ def test_lat_eval_reports_every_metric_per_variant_and_pictures(trained):
         assert np.isfinite(m["psnr"]) and np.isfinite(m["psnr_copy"])
         assert all(np.isfinite(m[f"aligned_psnr_{k}"])
                    for k in ("transfer", "own_code", "shuffled_code"))
+        assert m["agreement_above_chance"] == pytest.approx(
+            m["cross_embodiment_agreement"] - m["agreement_chance"])
+        assert m["code_use_psnr_gain"] == pytest.approx(
+            m["aligned_psnr_own_code"] - m["aligned_psnr_shuffled_code"])
     assert "a3c_vs_genie" in metrics["comparison"]
     for name in ("reconstructions.png", "transfer.png", "latent_space.png"):
         assert (root / "reports/lat" / name).stat().st_size > 1000

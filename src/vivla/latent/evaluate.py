@@ -20,7 +20,10 @@ each variant:
   code at a task stage decoded onto the UR5e frame at the same stage (DTW) and
   compared with the UR5e's real next frame (and the reverse); bracketed by
   ``aligned_psnr_own_code`` (the robot's own codes) and
-  ``aligned_psnr_shuffled_code`` (the other robot's codes at random stages).
+  ``aligned_psnr_shuffled_code`` (the other robot's codes at random stages);
+- ``agreement_above_chance`` and ``code_use_psnr_gain`` (own-code minus
+  shuffled-code PSNR): a collapsed codebook agrees "perfectly" and transfers
+  "consistently", but gains nothing on either of these.
 
 Pictures in ``lat.report_dir``: reconstruction grid, transfer grid, and a 2-D
 PCA of the latent actions coloured by embodiment (the paper's Fig. 3b).
@@ -185,6 +188,12 @@ def evaluate_variant(model: LatentActionTokenizer, data: FramePairs, held_out: p
     for key in ("transfer", "own_code", "shuffled_code"):
         metrics[f"aligned_psnr_{key}"] = (float(np.mean([t[key] for t in transfer]))
                                           if transfer else None)
+    # The readings that cannot be won by a collapsed codebook: agreement beyond what
+    # shuffled times give, and how much the decoder gains from the right code at all.
+    metrics["agreement_above_chance"] = _diff(metrics["cross_embodiment_agreement"],
+                                              metrics["agreement_chance"])
+    metrics["code_use_psnr_gain"] = _diff(metrics["aligned_psnr_own_code"],
+                                          metrics["aligned_psnr_shuffled_code"])
     pictures = {"x": x[:6], "y": y[:6], "recon": out.reconstruction[:6].clamp(0, 1),
                 "z_e": out.z_e.flatten(1).numpy(), "embodiment": emb.numpy(), "names": names}
     return metrics, pictures
@@ -307,8 +316,9 @@ def run_lat_eval(params: Params, root: Path, tracker=None) -> dict[str, Any]:
             f"{names[0]}_vs_{base}": {
                 key: _diff(results["variants"][names[0]].get(key),
                            results["variants"][base].get(key))
-                for key in ("cross_embodiment_agreement", "transfer_consistency",
-                            "aligned_psnr_transfer", "cycle_accuracy", "psnr", "perplexity")}}
+                for key in ("agreement_above_chance", "cross_embodiment_agreement",
+                            "transfer_consistency", "aligned_psnr_transfer",
+                            "code_use_psnr_gain", "cycle_accuracy", "psnr", "perplexity")}}
     if tracker is not None:
         for f in files:
             tracker.log_artifact(f)
