@@ -121,7 +121,7 @@ def _run_data_io(args: argparse.Namespace) -> int:
 
 def run_stage(name: str, params_file: str | None, overrides: list[str], root: Path) -> dict:
     """Load params, run one stage inside an MLflow run, write metrics/<stage>.json."""
-    from vivla.tracking import stage_run
+    from vivla.tracking import is_main_process, stage_run
 
     params = load_params(params_file, overrides)
     stage = STAGES[name]
@@ -130,6 +130,8 @@ def run_stage(name: str, params_file: str | None, overrides: list[str], root: Pa
     with stage_run(name, params, section, root) as tracker:
         metrics = stage.run(params, root, tracker)
         metrics["stage_seconds"] = time.perf_counter() - t0
+        if not is_main_process():
+            return metrics  # rank 0 of a multi-process launch writes the metrics
         path = write_json_atomic(root / params.metrics_dir / stage.metrics_file, metrics)
         tracker.log_metrics(metrics)
         tracker.log_artifact(path)
@@ -185,7 +187,10 @@ def main(argv: list[str] | None = None) -> int:
     except ParamsError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    print(json.dumps({k: v for k, v in metrics.items() if not isinstance(v, dict)}, indent=2))
+    from vivla.tracking import is_main_process
+
+    if is_main_process():
+        print(json.dumps({k: v for k, v in metrics.items() if not isinstance(v, dict)}, indent=2))
     return 0
 
 

@@ -263,6 +263,93 @@ class LatParams(StrictModel):
     report_dir: str = Field(default="reports/lat", description="Grids and latent-space plot.")
 
 
+class PolicyModelParams(StrictModel):
+    """The ViVLA model (``ViVLAConfig``); the tiny backbone unless a path or config is given."""
+
+    backbone: dict[str, Any] | None = Field(
+        default=None, description="Qwen2_5_VLConfig kwargs; null = the tiny config "
+        "(vivla.models.vivla.configuration_vivla.TINY_BACKBONE).")
+    backbone_path: str | None = Field(
+        default=None, description="Folder of a pretrained Qwen2.5-VL (paper scale); never downloaded.")
+    tokenizer_path: str | None = Field(
+        default=None, description="Tokenizer folder (Qwen's, paper scale); null = train a "
+        "byte-level BPE on the seen instructions.")
+    tokenizer_vocab: PosInt = 512
+    max_parallel_tokens: PosInt = 64
+    max_video_groups: PosInt = 16
+    video_frames: PosInt = 16
+    image_size: PosInt = 112
+    video_latents: PosInt = 8
+    agent_latents: PosInt = 1
+    num_action_queries: PosInt = 4
+    action_chunk: PosInt = 8
+    action_decoder_hidden: PosInt = 128
+    action_decoder_heads: PosInt = 4
+    decoding: Literal["parallel", "autoregressive"] = "parallel"
+    temporal_mask_max: Annotated[float, Field(ge=0, lt=1)] = 0.5
+    spatial_mask_max: Annotated[float, Field(ge=0, lt=1)] = 0.5
+    code_loss_weight: NonNegFloat = 1.0
+    structure_loss_weight: NonNegFloat = 1.0
+    action_loss_weight: NonNegFloat = 1.0
+
+
+class PolicyMixParams(StrictModel):
+    """Auxiliary sample kinds mixed into training (the rest are full samples)."""
+
+    reasoning: Annotated[float, Field(ge=0, le=1)] = Field(
+        default=0.4, description="Expert latent actions only (the paper's 0.4).")
+    no_video: Annotated[float, Field(ge=0, le=1)] = 0.1
+    localisation: Annotated[float, Field(ge=0, le=1)] = 0.1
+
+
+class PolicyTrainParams(StrictModel):
+    """One training stage of the policy (``pretrain`` or ``posttrain``)."""
+
+    steps: PosInt = 300
+    batch_size: PosInt = 8
+    lr: Annotated[float, Field(gt=0)] = 3e-4
+    weight_decay: NonNegFloat = 0.0
+    grad_clip: Annotated[float, Field(gt=0)] = 1.0
+    checkpoint_every: PosInt = 100
+    log_every: PosInt = 10
+    mixed_precision: Literal["no", "bf16"] = "no"
+    output: str = "models/pretrain"
+
+
+class LoraParams(StrictModel):
+    r: PosInt = 16
+    alpha: PosInt = 32
+    dropout: Annotated[float, Field(ge=0, lt=1)] = 0.05
+    target_modules: list[str] = ["q_proj", "k_proj", "v_proj", "o_proj", "gate_proj", "up_proj",
+                                 "down_proj"]
+
+
+class PosttrainParams(PolicyTrainParams):
+    robot: str = Field(default="Panda", description="Target robot: the agent embodiment trained on.")
+    lora: LoraParams = LoraParams()
+    output: str = "models/posttrain"
+
+
+class PolicyEvalParams(StrictModel):
+    samples: PosInt = Field(default=64, description="Held-out unseen-task samples per condition.")
+    seed: int = 1
+
+
+class PolicyParams(StrictModel):
+    """Stages ``pretrain``, ``posttrain``, ``policy_eval``: the ViVLA policy."""
+
+    pairs: str = "data/pairs"
+    labels: str = Field(default="data/lat_labels", description="Output of `lat_label`.")
+    image_key: str = "observation.images.agentview"
+    fps: Annotated[float, Field(gt=0)] = Field(default=20.0, description="Frame rate of the stores.")
+    model: PolicyModelParams = PolicyModelParams()
+    mix: PolicyMixParams = PolicyMixParams()
+    pretrain: PolicyTrainParams = PolicyTrainParams()
+    posttrain: PosttrainParams = PosttrainParams()
+    eval: PolicyEvalParams = PolicyEvalParams()
+    seed: int = 0
+
+
 class TrackingParams(StrictModel):
     """MLflow settings (MLFLOW_TRACKING_URI in the environment wins over tracking_uri)."""
 
@@ -284,6 +371,7 @@ class Params(StrictModel):
     split: SplitParams = SplitParams()
     pairs: PairsParams = PairsParams()
     lat: LatParams = LatParams()
+    policy: PolicyParams = PolicyParams()
     tracking: TrackingParams = TrackingParams()
 
 

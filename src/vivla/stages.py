@@ -57,6 +57,24 @@ def _lat_label(params: Params, root: Path, tracker: Any) -> dict[str, Any]:
     return run_lat_label(params, root, tracker)
 
 
+def _pretrain(params: Params, root: Path, tracker: Any) -> dict[str, Any]:
+    from vivla.policy.train import run_pretrain
+
+    return run_pretrain(params, root, tracker)
+
+
+def _posttrain(params: Params, root: Path, tracker: Any) -> dict[str, Any]:
+    from vivla.policy.train import run_posttrain
+
+    return run_posttrain(params, root, tracker)
+
+
+def _policy_eval(params: Params, root: Path, tracker: Any) -> dict[str, Any]:
+    from vivla.policy.evaluate import run_policy_eval
+
+    return run_policy_eval(params, root, tracker)
+
+
 STAGES: dict[str, Stage] = {
     "demos": Stage("demos", "record scripted LIBERO demonstrations into an episode store",
                    "demos", _demos),
@@ -68,4 +86,10 @@ STAGES: dict[str, Stage] = {
                       "lat", _lat_eval, metrics="lat"),
     "lat_label": Stage("lat_label", "label every episode's frame pairs with latent action codes",
                        "lat", _lat_label),
+    "pretrain": Stage("pretrain", "pretrain ViVLA on every seen expert-agent pair",
+                      "policy", _pretrain),
+    "posttrain": Stage("posttrain", "post-train ViVLA on the target robot with LoRA",
+                       "policy", _posttrain),
+    "policy_eval": Stage("policy_eval", "offline one-shot check on unseen tasks (video vs none)",
+                         "policy", _policy_eval, metrics="policy"),
 }

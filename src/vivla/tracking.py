@@ -82,12 +82,17 @@ def metric_name(key: str) -> str:
     return re.sub(r"[^\w\-. :/]", "_", key)
 
 
+def is_main_process() -> bool:
+    """False in the non-zero ranks of an ``accelerate launch`` / torchrun job."""
+    return int(os.environ.get("RANK", "0")) == 0
+
+
 @contextlib.contextmanager
 def stage_run(stage: str, params: Params, section: BaseModel,
               root: str | os.PathLike = ".") -> Iterator[StageRun]:
     """Open an MLflow run for one execution of ``stage`` with its params logged."""
-    if not params.tracking.enabled:
-        yield StageRun(None)
+    if not params.tracking.enabled or not is_main_process():
+        yield StageRun(None)  # in a multi-process launch only rank 0 logs
         return
     import mlflow
 

@@ -1,0 +1,110 @@
+"""Configuration of the ViVLA policy (Qwen2.5-VL backbone + latent/robot action heads)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from transformers import PretrainedConfig
+
+DECODING_MODES = ("parallel", "autoregressive")
+
+# A small random Qwen2.5-VL: the tiny scale (2-core CPU). Same class as the paper's 3B/7B.
+TINY_BACKBONE: dict[str, Any] = {
+    "text_config": {
+        "hidden_size": 128, "intermediate_size": 256, "num_hidden_layers": 3,
+        "num_attention_heads": 4, "num_key_value_heads": 2, "max_position_embeddings": 4096,
+        "rope_parameters": {"rope_type": "default", "rope_theta": 10000.0,
+                            "mrope_section": [4, 6, 6]},
+        "tie_word_embeddings": False,
+    },
+    "vision_config": {
+        "depth": 2, "hidden_size": 64, "intermediate_size": 128, "num_heads": 4,
+        "out_hidden_size": 128, "patch_size": 14, "spatial_merge_size": 2,
+        "temporal_patch_size": 2, "window_size": 112, "fullatt_block_indexes": [1],
+        "tokens_per_second": 2,
+    },
+    "tie_word_embeddings": False,
+}
+
+
+class ViVLAConfig(PretrainedConfig):
+    r"""Configuration of [`ViVLAForActionPrediction`]; tiny defaults, the paper's values in brackets.
+
+    Args:
+        backbone (`dict`): kwargs of a `Qwen2_5_VLConfig` (text_config, vision_config,
+            special token ids). Filled from the pretrained model when one is loaded.
+        codebook_size (`int`, 16): latent action codes K of the tokenizer [16].
+        num_latent_tokens (`int`, 4): tokens l_z of one latent action (the tokenizer's).
+        max_parallel_tokens (`int`, 64): MAX_N, the largest block one START_*_n opens.
+        max_video_groups (`int`, 16): temporal groups a video may have (localisation targets).
+        video_frames (`int`, 16): frames sampled uniformly from an expert video (even).
+        image_size (`int`, 112): square size of video frames and observations (multiple of 28).
+        video_latents (`int`, 8): expert latent actions predicted (fine-grained reasoning),
+            evenly spaced over the video [the paper: floor(T / H), one every H frames].
+        agent_latents (`int`, 1): the agent's next latent actions z_{o,t}, z_{o,t+H}, ...
+        num_action_queries (`int`, 4): ACT query tokens pooled by the action decoder.
+        action_chunk (`int`, 8): robot actions predicted per step; action_dim (`int`, 7).
+        action_decoder_hidden (`int`, 128), action_decoder_heads (`int`, 4): the
+            attention-pooling decoder.
+        action_mean, action_std (`list[float]`): normalisation of actions (from the data).
+        decoding (`str`, "parallel"): "parallel" (query tokens, one forward per block) or
+            "autoregressive" (teacher forcing in training, token by token at inference).
+        temporal_mask_max, spatial_mask_max (`float`, 0.5): masking ratios are drawn
+            from [0, max] per training sample [0.5, 0.5]; off at inference.
+        code_loss_weight, structure_loss_weight, action_loss_weight (`float`): loss weights.
+        token_ids (`dict`): ids of the special tokens, set by `vivla.models.vivla.vocabulary`.
+    """
+
+    model_type = "vivla"
+
+    def __init__(self, backbone: dict[str, Any] | None = None, codebook_size: int = 16,
+                 num_latent_tokens: int = 4, max_parallel_tokens: int = 64,
+                 max_video_groups: int = 16, video_frames: int = 16, image_size: int = 112,
+                 video_latents: int = 8, agent_latents: int = 1, num_action_queries: int = 4,
+                 action_chunk: int = 8, action_dim: int = 7, action_decoder_hidden: int = 128,
+                 action_decoder_heads: int = 4, action_mean: list[float] | None = None,
+                 action_std: list[float] | None = None, decoding: str = "parallel",
+                 temporal_mask_max: float = 0.5, spatial_mask_max: float = 0.5,
+                 code_loss_weight: float = 1.0, structure_loss_weight: float = 1.0,
+                 action_loss_weight: float = 1.0, token_ids: dict[str, Any] | None = None,
+                 **kwargs: Any):
+        if decoding not in DECODING_MODES:
+            raise ValueError(f"decoding must be one of {DECODING_MODES}, got {decoding!r}")
+        if video_frames % 2 or video_frames < 2:
+            raise ValueError(f"video_frames must be even (temporal patches of 2), got {video_frames}")
+        if image_size % 28:
+            raise ValueError(f"image_size must be a multiple of 28 (patch 14 x merge 2), got {image_size}")
+        if video_frames // 2 > max_video_groups:
+            raise ValueError(f"video_frames={video_frames} gives {video_frames // 2} groups "
+                             f"> max_video_groups={max_video_groups}")
+        longest = max(video_latents, agent_latents) * num_latent_tokens
+        if max(longest, num_action_queries) > max_parallel_tokens:
+            raise ValueError(f"a block of {max(longest, num_action_queries)} tokens exceeds "
+                             f"max_parallel_tokens={max_parallel_tokens}")
+        for name, v in (("temporal_mask_max", temporal_mask_max), ("spatial_mask_max", spatial_mask_max)):
+            if not 0.0 <= v < 1.0:
+                raise ValueError(f"{name} must be in [0, 1), got {v}")
+        self.backbone = dict(backbone) if backbone is not None else dict(TINY_BACKBONE)
+        self.codebook_size = codebook_size
+        self.num_latent_tokens = num_latent_tokens
+        self.max_parallel_tokens = max_parallel_tokens
+        self.max_video_groups = max_video_groups
+        self.video_frames = video_frames
+        self.image_size = image_size
+        self.video_latents = video_latents
+        self.agent_latents = agent_latents
+        self.num_action_queries = num_action_queries
+        self.action_chunk = action_chunk
+        self.action_dim = action_dim
+        self.action_decoder_hidden = action_decoder_hidden
+        self.action_decoder_heads = action_decoder_heads
+        self.action_mean = list(action_mean) if action_mean is not None else [0.0] * action_dim
+        self.action_std = list(action_std) if action_std is not None else [1.0] * action_dim
+        self.decoding = decoding
+        self.temporal_mask_max = temporal_mask_max
+        self.spatial_mask_max = spatial_mask_max
+        self.code_loss_weight = code_loss_weight
+        self.structure_loss_weight = structure_loss_weight
+        self.action_loss_weight = action_loss_weight
+        self.token_ids = dict(token_ids or {})
+        super().__init__(**kwargs)

@@ -1,0 +1,183 @@
+"""ViVLA: Qwen2.5-VL with latent-action and robot-action prediction.
+
+``ViVLAForActionPrediction`` wraps ``Qwen2_5_VLForConditionalGeneration`` (the
+same class at both scales: a small random config at the tiny scale, pretrained
+weights from a path at the paper scale) and adds the attention-pooling action
+decoder. Training is end to end: cross-entropy on the latent codes (over the K
+code tokens), cross-entropy on the structure tokens (START_*_n, positions, end)
+and L1 on the normalised action chunk.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+from transformers import PreTrainedModel, Qwen2_5_VLConfig, Qwen2_5_VLForConditionalGeneration
+
+from vivla.models.vivla.configuration_vivla import ViVLAConfig
+from vivla.models.vivla.processing_vivla import IGNORE, VisionItem
+from vivla.models.vivla.vocabulary import TokenIds
+
+
+class AttentionPoolingActionDecoder(nn.Module):
+    """ACT hidden states -> one pooled embedding (learned query attention) -> MLP -> action chunk."""
+
+    def __init__(self, hidden_size: int, decoder_hidden: int, heads: int, chunk: int, action_dim: int):
+        super().__init__()
+        self.chunk, self.action_dim = chunk, action_dim
+        self.proj = nn.Linear(hidden_size, decoder_hidden)
+        self.query = nn.Parameter(torch.randn(1, 1, decoder_hidden) * 0.02)
+        self.attn = nn.MultiheadAttention(decoder_hidden, heads, batch_first=True)
+        self.norm = nn.LayerNorm(decoder_hidden)
+        self.mlp = nn.Sequential(nn.Linear(decoder_hidden, decoder_hidden * 2), nn.GELU(),
+                                 nn.Linear(decoder_hidden * 2, chunk * action_dim))
+
+    def forward(self, act_hidden: torch.Tensor, valid: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, k, D) ACT states (``valid`` (B, k) bool) -> (B, chunk, action_dim)."""
+        x = self.proj(act_hidden)
+        q = self.query.expand(x.shape[0], -1, -1)
+        pooled, _ = self.attn(q, x, x, key_padding_mask=None if valid is None else ~valid,
+                              need_weights=False)
+        return self.mlp(self.norm(pooled[:, 0])).view(-1, self.chunk, self.action_dim)
+
+
+class ViVLAForActionPrediction(PreTrainedModel):
+    config_class = ViVLAConfig
+    base_model_prefix = "vivla"
+    main_input_name = "input_ids"
+    supports_gradient_checkpointing = True
+    _no_split_modules = ["Qwen2_5_VLDecoderLayer", "Qwen2_5_VLVisionBlock"]
+
+    def __init__(self, config: ViVLAConfig):
+        super().__init__(config)
+        self.backbone = Qwen2_5_VLForConditionalGeneration(Qwen2_5_VLConfig(**config.backbone))
+        text = self.backbone.config.text_config
+        self.action_decoder = AttentionPoolingActionDecoder(
+            text.hidden_size, config.action_decoder_hidden, config.action_decoder_heads,
+            config.action_chunk, config.action_dim)
+        self.register_buffer("action_mean", torch.tensor(config.action_mean, dtype=torch.float32))
+        self.register_buffer("action_std", torch.tensor(config.action_std, dtype=torch.float32))
+        self.post_init()
+
+    def _init_weights(self, module: nn.Module) -> None:
+        # The backbone initialises itself (or comes pretrained); the decoder keeps torch's init.
+        return
+
+    @property
+    def token_ids(self) -> TokenIds:
+        if not hasattr(self, "_token_ids"):
+            self._token_ids = TokenIds.from_dict(self.config.token_ids)
+        return self._token_ids
+
+    @property
+    def language_model(self) -> nn.Module:
+        return self.backbone.model.language_model
+
+    def get_input_embeddings(self) -> nn.Module:
+        return self.backbone.get_input_embeddings()
+
+    def set_input_embeddings(self, value: nn.Module) -> None:
+        self.backbone.set_input_embeddings(value)
+
+    def set_action_stats(self, mean: torch.Tensor, std: torch.Tensor) -> None:
+        self.action_mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
+        self.action_std.copy_(torch.as_tensor(std, dtype=torch.float32).clamp_min(1e-6))
+        self.config.action_mean = self.action_mean.tolist()
+        self.config.action_std = self.action_std.tolist()
+
+    # -- embedding --------------------------------------------------------------------------
+    def vision_features(self, items: list[VisionItem]) -> torch.Tensor:
+        """Merged visual tokens of every item, masked ones dropped, concatenated in order."""
+        if not items:
+            return torch.zeros(0, self.language_model.config.hidden_size, device=self.device)
+        visual = self.backbone.model.visual
+        pixels = torch.cat([v.pixels for v in items]).to(self.device, visual.dtype)
+        grid = torch.tensor([v.grid_thw for v in items], device=self.device)
+        merged = visual(pixels, grid_thw=grid).pooler_output
+        sizes = (grid.prod(-1) // visual.spatial_merge_size ** 2).tolist()
+        parts = torch.split(merged, sizes)
+        kept = [p if v.keep is None else p[v.keep.to(self.device)] for p, v in zip(parts, items, strict=True)]
+        return torch.cat(kept)
+
+    def embed(self, input_ids: torch.Tensor, vision: list[VisionItem]) -> torch.Tensor:
+        """Token embeddings with the visual features scattered into the pad positions."""
+        embeds = self.get_input_embeddings()(input_ids)
+        ids = self.token_ids
+        mask = (input_ids == ids.image_pad) | (input_ids == ids.video_pad)
+        feats = self.vision_features(vision)
+        if int(mask.sum()) != len(feats):
+            raise ValueError(f"{int(mask.sum())} visual placeholder tokens but {len(feats)} "
+                             "visual features (sequence and vision items disagree)")
+        return embeds.masked_scatter(mask.unsqueeze(-1), feats.to(embeds.dtype))
+
+    def hidden_states(self, input_ids: torch.Tensor, position_ids: torch.Tensor,
+                      attention_mask: torch.Tensor | None, vision: list[VisionItem],
+                      cache: Any = None, use_cache: bool = False) -> tuple[torch.Tensor, Any]:
+        embeds = self.embed(input_ids.to(self.device), vision)
+        out = self.language_model(inputs_embeds=embeds, position_ids=position_ids.to(self.device),
+                                  attention_mask=None if attention_mask is None
+                                  else attention_mask.to(self.device),
+                                  cache=cache, use_cache=use_cache)
+        return out.last_hidden_state, out.cache
+
+    # -- heads ------------------------------------------------------------------------------
+    def code_logits(self, hidden: torch.Tensor) -> torch.Tensor:
+        """(..., D) -> (..., K) logits over the latent action code tokens."""
+        w = self.backbone.lm_head.weight[list(self.token_ids.codes)]
+        return hidden @ w.T
+
+    def token_logits(self, hidden: torch.Tensor, token_ids: list[int] | None = None) -> torch.Tensor:
+        w = self.backbone.lm_head.weight
+        return hidden @ (w if token_ids is None else w[token_ids]).T
+
+    def decode_actions(self, act_hidden: torch.Tensor, valid: torch.Tensor | None = None,
+                       normalised: bool = False) -> torch.Tensor:
+        a = self.action_decoder(act_hidden, valid)
+        return a if normalised else a * self.action_std + self.action_mean
+
+    # -- training forward -------------------------------------------------------------------
+    def forward(self, input_ids: torch.Tensor, position_ids: torch.Tensor,
+                attention_mask: torch.Tensor, vision: list[VisionItem],
+                code_targets: torch.Tensor, struct_targets: torch.Tensor,
+                act_positions: torch.Tensor, act_valid: torch.Tensor, actions: torch.Tensor,
+                action_mask: torch.Tensor, **_: Any) -> dict[str, torch.Tensor]:
+        """Losses and accuracies of a collated batch (``processing_vivla.collate``)."""
+        c = self.config
+        hidden, _ = self.hidden_states(input_ids, position_ids, attention_mask, vision)
+        dev = hidden.device
+        code_targets, struct_targets = code_targets.to(dev), struct_targets.to(dev)
+        zero = hidden.sum() * 0.0
+        out: dict[str, torch.Tensor] = {}
+
+        sel = code_targets != IGNORE
+        if sel.any():
+            logits = self.code_logits(hidden[sel])
+            out["code_loss"] = F.cross_entropy(logits, code_targets[sel])
+            out["code_accuracy"] = (logits.argmax(-1) == code_targets[sel]).float().mean()
+        else:
+            out["code_loss"] = zero
+        sel = struct_targets != IGNORE
+        if sel.any():
+            logits = self.token_logits(hidden[sel])
+            out["structure_loss"] = F.cross_entropy(logits, struct_targets[sel])
+            out["structure_accuracy"] = (logits.argmax(-1) == struct_targets[sel]).float().mean()
+        else:
+            out["structure_loss"] = zero
+        act_valid, action_mask = act_valid.to(dev), action_mask.to(dev)
+        rows = act_valid.any(-1) & (action_mask.sum(-1) > 0)
+        if rows.any():
+            act_hidden = torch.gather(hidden, 1, act_positions.to(dev).unsqueeze(-1).expand(
+                -1, -1, hidden.shape[-1]))
+            pred = self.decode_actions(act_hidden[rows], act_valid[rows], normalised=True)
+            err = (pred - actions.to(dev)[rows]).abs().mean(-1)          # (b, chunk)
+            m = action_mask[rows]
+            out["action_l1"] = (err * m).sum() / m.sum()
+        else:
+            out["action_l1"] = zero
+        out["loss"] = (c.code_loss_weight * out["code_loss"]
+                       + c.structure_loss_weight * out["structure_loss"]
+                       + c.action_loss_weight * out["action_l1"])
+        return out

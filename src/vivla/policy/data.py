@@ -1,0 +1,148 @@
+"""Training samples for ViVLA from expert-agent pairs, latent labels and the episode stores.
+
+A sample is a pure function of (seed, step, index in batch): a resumed run draws
+exactly the samples an uninterrupted one would. Only pairs of the requested
+split are used (``seen`` for training: no episode of an unseen task is ever a
+training input); post-training also restricts the agent's embodiment.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from vivla.data import schema
+from vivla.data.pairs import PAIRS_FILE
+from vivla.data.store import EpisodeStore
+from vivla.latent.label import read_labels
+from vivla.models.vivla.configuration_vivla import ViVLAConfig
+from vivla.models.vivla.processing_vivla import PolicySample, sample_video_frames
+
+
+@dataclass(frozen=True)
+class SampleMix:
+    """Probabilities of the auxiliary sample kinds (the rest are full samples)."""
+
+    reasoning: float = 0.4       # expert latent actions only (the paper's 0.4)
+    no_video: float = 0.1        # the expert video removed (seen tasks work without one)
+    localisation: float = 0.1    # where in the video is the agent's observation?
+
+    def __post_init__(self) -> None:
+        if min(self.reasoning, self.no_video, self.localisation) < 0 or \
+                self.reasoning + self.no_video + self.localisation > 1:
+            raise ValueError(f"sample mix probabilities must be >= 0 and sum to <= 1: {self}")
+
+    def draw(self, rng: np.random.Generator) -> str:
+        u = rng.random()
+        for kind, p in (("reasoning", self.reasoning), ("no_video", self.no_video),
+                        ("localisation", self.localisation)):
+            if u < p:
+                return kind
+            u -= p
+        return "full"
+
+
+class PairDataset:
+    """Expert-agent pairs of one split, with frames, actions and latent codes on demand."""
+
+    def __init__(self, root: Path, pairs_dir: str, labels_dir: str, config: ViVLAConfig,
+                 image_key: str, horizon: int, fps: float, split: str = "seen",
+                 agent_embodiments: list[str] | None = None):
+        path = root / pairs_dir / PAIRS_FILE
+        if not path.exists():
+            raise FileNotFoundError(f"{path}: missing; run the `pairs` stage first")
+        pairs = pd.read_parquet(path)
+        pairs = pairs[pairs.split == split]
+        if agent_embodiments:
+            pairs = pairs[pairs.agent_embodiment.isin(agent_embodiments)]
+        if pairs.empty:
+            raise ValueError(f"{path}: no {split!r} pairs"
+                             + (f" with agent embodiment in {agent_embodiments}" if agent_embodiments else ""))
+        self.pairs = pairs.reset_index(drop=True)
+        self.root, self.config, self.image_key = root, config, image_key
+        self.horizon, self.fps = horizon, fps
+        self.labels = read_labels(root / labels_dir)
+        self.stores: dict[str, EpisodeStore] = {}
+        self._instructions: dict[tuple[str, int], str] = {}
+        for (store, ep) in set(zip(self.pairs.expert_store, self.pairs.expert_episode, strict=True)) | \
+                set(zip(self.pairs.agent_store, self.pairs.agent_episode, strict=True)):
+            if (store, int(ep)) not in self.labels:
+                raise KeyError(f"{root / labels_dir}: no latent labels for episode {ep} of "
+                               f"{store}; rerun `lat_label`")
+
+    def __len__(self) -> int:
+        return len(self.pairs)
+
+    def store(self, name: str) -> EpisodeStore:
+        if name not in self.stores:
+            self.stores[name] = EpisodeStore(self.root / name)
+        return self.stores[name]
+
+    def instruction(self, store: str, ep: int) -> str:
+        key = (store, ep)
+        if key not in self._instructions:
+            self._instructions[key] = self.store(store).episode_meta(ep)["tasks"][0]
+        return self._instructions[key]
+
+    def expert_video(self, store: str, ep: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(frames (F, H, W, 3), seconds (F,), expert codes (video_latents, l_z))."""
+        s = self.store(store)
+        codes = self.labels[(store, ep)]
+        length = len(codes) + self.horizon
+        idx = sample_video_frames(length, self.config.video_frames)
+        frames = s.read_frames(ep, self.image_key, idx)
+        anchors = np.linspace(0, len(codes) - 1, self.config.video_latents).round().astype(int)
+        return frames, idx / self.fps, codes[anchors]
+
+    def agent_step(self, store: str, ep: int, t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(observation, agent codes (agent_latents, l_z), actions (chunk, 7) raw, mask)."""
+        c = self.config
+        s = self.store(store)
+        codes = self.labels[(store, ep)]
+        length = len(codes) + self.horizon
+        obs = s.read_frames(ep, self.image_key, [t])[0]
+        steps = np.minimum(t + self.horizon * np.arange(c.agent_latents), len(codes) - 1)
+        idx = np.arange(t, t + c.action_chunk)
+        mask = (idx < length).astype(np.float32)
+        actions = s.read_vectors(ep, schema.ACTION_KEY, np.minimum(idx, length - 1))
+        return obs, codes[steps], actions, mask
+
+    def sample(self, rng: np.random.Generator, mix: SampleMix, action_mean: np.ndarray,
+               action_std: np.ndarray, kind: str | None = None, pair: int | None = None) -> PolicySample:
+        row = self.pairs.iloc[int(rng.integers(len(self.pairs))) if pair is None else pair]
+        kind = kind or mix.draw(rng)
+        a_store, a_ep = row.agent_store, int(row.agent_episode)
+        n_codes = len(self.labels[(a_store, a_ep)])
+        t = int(rng.integers(n_codes))
+        obs, agent_codes, actions, mask = self.agent_step(a_store, a_ep, t)
+        video = times = expert_codes = None
+        if kind != "no_video":
+            video, times, expert_codes = self.expert_video(row.expert_store, int(row.expert_episode))
+        insert = None
+        if kind == "localisation":
+            # The agent's progress through its episode, as a group index of the expert video.
+            groups = self.config.video_frames // 2
+            insert = int(round(t / max(n_codes - 1, 1) * groups))
+        return PolicySample(observation=obs, instruction=self.instruction(a_store, a_ep),
+                            video=video, video_times=times, kind=kind, expert_codes=expert_codes,
+                            agent_codes=agent_codes,
+                            actions=(actions - action_mean) / action_std, action_mask=mask,
+                            insert_group=insert)
+
+    def action_stats(self) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and std of the agents' actions (gripper included), over the split's agent episodes."""
+        eps = sorted(set(zip(self.pairs.agent_store, self.pairs.agent_episode, strict=True)))
+        acts = np.concatenate([self.store(s).read_vectors(int(e), schema.ACTION_KEY) for s, e in eps])
+        return acts.mean(0), np.maximum(acts.std(0), 1e-3)
+
+    def instructions(self) -> list[str]:
+        eps = set(zip(self.pairs.agent_store, self.pairs.agent_episode, strict=True)) | \
+            set(zip(self.pairs.expert_store, self.pairs.expert_episode, strict=True))
+        return sorted({self.instruction(s, int(e)) for s, e in eps})
+
+
+def step_rng(seed: int, step: int, item: int) -> np.random.Generator:
+    return np.random.default_rng([seed, step, item])

@@ -1,0 +1,248 @@
+"""Stages ``pretrain`` and ``posttrain``: ViVLA on expert-agent pairs, then LoRA on the target robot.
+
+``pretrain`` trains the whole model on every seen pair (every agent embodiment);
+``posttrain`` loads it, wraps the language model with LoRA (peft) and trains the
+adapters and the action decoder (fully) on the target robot's seen pairs. Both
+run through ``accelerate`` (multi-process capable: each process takes its share
+of every batch, DDP averages the gradients), draw batch k as a pure function of
+(seed, k), checkpoint every ``checkpoint_every`` steps (safetensors: model,
+optimizer, step) and resume from the last checkpoint with the same next loss.
+Outputs are ``save_pretrained`` folders with the tokenizer beside the weights;
+post-training writes both the adapter (``adapter/``) and the merged model
+(``merged/``).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from vivla.atomic import atomic_directory
+from vivla.config import Params, PolicyParams, PolicyTrainParams, params_hash
+from vivla.models.vivla import (
+    SequenceBuilder,
+    ViVLAConfig,
+    ViVLAForActionPrediction,
+    build_policy,
+    collate,
+    load_tokenizer,
+)
+from vivla.models.vivla.vocabulary import build_tiny_tokenizer
+from vivla.policy.data import PairDataset, SampleMix, step_rng
+from vivla.training.checkpoint import CheckpointError, load_training_state, save_training_state
+
+LORA_DIR = "adapter"
+MERGED_DIR = "merged"
+
+
+def label_info(root: Path, labels_dir: str) -> dict[str, Any]:
+    """What the latent labels were made with (codebook size, l_z, horizon H)."""
+    path = root / labels_dir / "labels.json"
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: missing; run `lat_label` first")
+    info = json.loads(path.read_text())
+    for key in ("codebook_size", "num_latent_tokens", "horizon"):
+        if key not in info:
+            raise KeyError(f"{path}: no field {key!r}")
+    return info
+
+
+def policy_config(policy: PolicyParams, labels: dict[str, Any]) -> ViVLAConfig:
+    kwargs = policy.model.model_dump(exclude={"backbone_path", "tokenizer_path", "tokenizer_vocab"})
+    if kwargs["backbone"] is None:
+        kwargs.pop("backbone")
+    return ViVLAConfig(codebook_size=labels["codebook_size"],
+                       num_latent_tokens=labels["num_latent_tokens"], **kwargs)
+
+
+def dataset(params: Params, root: Path, config: ViVLAConfig, split: str = "seen",
+            agent_embodiments: list[str] | None = None) -> PairDataset:
+    p = params.policy
+    horizon = label_info(root, p.labels)["horizon"]
+    return PairDataset(root, p.pairs, p.labels, config, p.image_key, horizon, p.fps,
+                       split=split, agent_embodiments=agent_embodiments)
+
+
+class PolicyTrainer:
+    """Model, optimizer, step; ``train_step`` does one update on this process's share."""
+
+    def __init__(self, model: torch.nn.Module, builder: SequenceBuilder, data: PairDataset,
+                 mix: SampleMix, train: PolicyTrainParams, seed: int, fingerprint: str):
+        from accelerate import Accelerator, DistributedDataParallelKwargs
+
+        # A process's share of a batch may hold no action block (reasoning-only samples):
+        # the action decoder then has no gradient there, which DDP must be told about.
+        ddp = DistributedDataParallelKwargs(find_unused_parameters=True)
+        self.accelerator = Accelerator(cpu=not torch.cuda.is_available(),
+                                       mixed_precision=train.mixed_precision,
+                                       kwargs_handlers=[ddp])
+        params = [p for p in model.parameters() if p.requires_grad]
+        opt = torch.optim.AdamW(params, lr=train.lr, weight_decay=train.weight_decay)
+        self.ddp, self.opt = self.accelerator.prepare(model, opt)
+        self.model = self.accelerator.unwrap_model(self.ddp)
+        self.builder, self.data, self.mix, self.train, self.seed = builder, data, mix, train, seed
+        self.fingerprint = fingerprint
+        self.step = 0
+        core = self.model.base_model.model if hasattr(self.model, "peft_config") else self.model
+        self.core: ViVLAForActionPrediction = core
+        self.stats = (core.action_mean.cpu().numpy(), core.action_std.cpu().numpy())
+
+    def batch(self, step: int) -> dict[str, Any]:
+        """This process's items of batch ``step`` (item j goes to process j mod world size)."""
+        acc = self.accelerator
+        items = range(acc.process_index, self.train.batch_size, acc.num_processes)
+        encoded = []
+        for j in items:
+            rng = step_rng(self.seed, step, j)
+            sample = self.data.sample(rng, self.mix, *self.stats)
+            encoded.append(self.builder.encode(sample, rng))
+        return collate(encoded, self.core.token_ids.pad)
+
+    def train_step(self) -> dict[str, float]:
+        batch = self.batch(self.step)
+        self.ddp.train()
+        with self.accelerator.autocast():
+            out = self.ddp(**batch)
+        self.opt.zero_grad(set_to_none=True)
+        self.accelerator.backward(out["loss"])
+        if self.accelerator.sync_gradients:
+            self.accelerator.clip_grad_norm_(self.ddp.parameters(), self.train.grad_clip)
+        self.opt.step()
+        self.step += 1
+        return {k: float(v.detach()) for k, v in out.items()}
+
+    def save(self, folder: Path) -> None:
+        if self.accelerator.is_main_process:
+            save_training_state(folder, self.model, {"adamw": self.opt}, self.step, self.fingerprint)
+        self.accelerator.wait_for_everyone()
+
+    def load(self, folder: Path) -> None:
+        self.step, _, _ = load_training_state(folder, self.model, {"adamw": self.opt},
+                                              self.fingerprint)
+
+
+def train_loop(name: str, trainer: PolicyTrainer, ckpt: Path, tracker=None) -> dict[str, Any]:
+    tp = trainer.train
+    resumed_from = 0
+    if ckpt.exists():
+        try:
+            trainer.load(ckpt)
+            resumed_from = trainer.step
+        except CheckpointError:
+            if trainer.accelerator.is_main_process:
+                shutil.rmtree(ckpt)  # another configuration's state: start over
+    main = trainer.accelerator.is_main_process
+    t0 = time.perf_counter()
+    history: list[dict[str, float]] = []
+    bar = tqdm(total=tp.steps, initial=trainer.step, desc=name, unit="step", disable=not main)
+    while trainer.step < tp.steps:
+        m = trainer.train_step()
+        history.append(m)
+        bar.update()
+        if trainer.step % tp.log_every == 0 or trainer.step == tp.steps:
+            bar.set_postfix_str(f"loss {m['loss']:.3f} code {m['code_loss']:.3f} "
+                                f"L1 {m['action_l1']:.3f}")
+            if tracker is not None:
+                tracker.log_metrics({f"{name}/{k}": v for k, v in m.items()}, step=trainer.step)
+        if trainer.step % tp.checkpoint_every == 0 and trainer.step < tp.steps:
+            trainer.save(ckpt)
+    bar.close()
+    seconds = time.perf_counter() - t0
+    last = history[-min(len(history), 20):]
+    keys = sorted({k for h in last for k in h})
+    return {"final_window_mean": {k: float(np.mean([h[k] for h in last if k in h])) for k in keys},
+            "seconds": seconds, "resumed_from_step": resumed_from, "steps": tp.steps,
+            "seconds_per_step": seconds / max(tp.steps - resumed_from, 1),
+            "processes": trainer.accelerator.num_processes}
+
+
+def _fingerprint(stage: str, config: ViVLAConfig, policy: PolicyParams, train: PolicyTrainParams,
+                 extra: dict | None = None) -> str:
+    return params_hash({"stage": stage, "config": config.to_dict(), "train": train.model_dump(),
+                        "mix": policy.mix.model_dump(), "seed": policy.seed, **(extra or {})})
+
+
+def _write_info(folder: Path, info: dict[str, Any]) -> None:
+    (folder / "training.json").write_text(json.dumps(info, indent=2, default=str))
+
+
+def run_pretrain(params: Params, root: Path, tracker=None) -> dict[str, Any]:
+    policy = params.policy
+    base = policy_config(policy, label_info(root, policy.labels))
+    data = dataset(params, root, base)
+    tokenizer = (load_tokenizer(policy.model.tokenizer_path) if policy.model.tokenizer_path
+                 else build_tiny_tokenizer(data.instructions(), policy.model.tokenizer_vocab))
+    torch.manual_seed(policy.seed)
+    model = build_policy(base, tokenizer, policy.model.backbone_path)
+    model.set_action_stats(*data.action_stats())
+    builder = SequenceBuilder(model.config, tokenizer)
+    out = root / policy.pretrain.output
+    mix = SampleMix(**policy.mix.model_dump())
+    fp = _fingerprint("pretrain", model.config, policy, policy.pretrain)
+    trainer = PolicyTrainer(model, builder, data, mix, policy.pretrain, policy.seed, fp)
+    summary = train_loop("pretrain", trainer, out.parent / f".{out.name}.checkpoint", tracker)
+    summary.update({"train_pairs": len(data), "parameters": sum(p.numel() for p in model.parameters()),
+                    "agent_embodiments": sorted(data.pairs.agent_embodiment.unique()),
+                    "expert_embodiments": sorted(data.pairs.expert_embodiment.unique())})
+    if trainer.accelerator.is_main_process:
+        with atomic_directory(out) as tmp:
+            trainer.model.save_pretrained(tmp)
+            tokenizer.save_pretrained(tmp)
+            _write_info(tmp, summary)
+        ckpt = out.parent / f".{out.name}.checkpoint"
+        if ckpt.exists():
+            shutil.rmtree(ckpt)
+    return summary
+
+
+def lora_config(policy: PolicyParams):
+    from peft import LoraConfig
+
+    lora = policy.posttrain.lora
+    # Only the language model's projections get adapters (the vision tower's are named differently).
+    pattern = r".*language_model.*\.(" + "|".join(lora.target_modules) + ")$"
+    return LoraConfig(r=lora.r, lora_alpha=lora.alpha, lora_dropout=lora.dropout,
+                      target_modules=pattern, modules_to_save=["action_decoder"])
+
+
+def run_posttrain(params: Params, root: Path, tracker=None) -> dict[str, Any]:
+    from peft import get_peft_model
+
+    policy, post = params.policy, params.policy.posttrain
+    source = root / policy.pretrain.output
+    if not (source / "config.json").exists():
+        raise FileNotFoundError(f"{source}: no pretrained policy; run `pretrain` first")
+    model = ViVLAForActionPrediction.from_pretrained(source)
+    tokenizer = load_tokenizer(source)
+    data = dataset(params, root, model.config, agent_embodiments=[post.robot])
+    model.set_action_stats(*data.action_stats())
+    torch.manual_seed(policy.seed)
+    peft_model = get_peft_model(model, lora_config(policy))
+    builder = SequenceBuilder(model.config, tokenizer)
+    out = root / post.output
+    mix = SampleMix(**policy.mix.model_dump())
+    fp = _fingerprint("posttrain", model.config, policy, post, {"source": str(source)})
+    trainer = PolicyTrainer(peft_model, builder, data, mix, post, policy.seed + 1, fp)
+    summary = train_loop("posttrain", trainer, out.parent / f".{out.name}.checkpoint", tracker)
+    trainable = sum(p.numel() for p in peft_model.parameters() if p.requires_grad)
+    summary.update({"train_pairs": len(data), "robot": post.robot, "trainable_parameters": trainable,
+                    "parameters": sum(p.numel() for p in peft_model.parameters())})
+    if trainer.accelerator.is_main_process:
+        with atomic_directory(out) as tmp:
+            trainer.model.save_pretrained(tmp / LORA_DIR)
+            merged = trainer.model.merge_and_unload()
+            merged.save_pretrained(tmp / MERGED_DIR)
+            for sub in (LORA_DIR, MERGED_DIR):
+                tokenizer.save_pretrained(tmp / sub)
+            _write_info(tmp, summary)
+        ckpt = out.parent / f".{out.name}.checkpoint"
+        if ckpt.exists():
+            shutil.rmtree(ckpt)
+    return summary

@@ -1,0 +1,130 @@
+"""pretrain / posttrain / policy_eval on a synthetic project; resume; the inference policy."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from tests.policy.conftest import policy_params
+from vivla.policy.train import LORA_DIR, MERGED_DIR, run_posttrain, run_pretrain
+
+
+def _copy(src: Path, dst: Path) -> Path:
+    shutil.copytree(src / "data", dst / "data")
+    return dst
+
+
+def test_pretrain_posttrain_eval_and_act(policy_project, tmp_path):
+    from vivla.policy.evaluate import run_policy_eval
+    from vivla.policy.inference import load_policy
+    from vivla.policy.interface import BatchPolicy
+
+    root = _copy(policy_project, tmp_path)
+    params = policy_params()
+    pre = run_pretrain(params, root)
+    assert pre["train_pairs"] > 0 and pre["agent_embodiments"] == ["Panda"]
+    assert (root / "models/pretrain/model.safetensors").exists()
+    assert (root / "models/pretrain/tokenizer.json").exists()
+    assert not (root / "models/.pretrain.checkpoint").exists()
+    post = run_posttrain(params, root)
+    assert 0 < post["trainable_parameters"] < post["parameters"]
+    for sub in (LORA_DIR, MERGED_DIR):
+        assert (root / "models/posttrain" / sub / "tokenizer.json").exists()
+    assert (root / "models/posttrain" / LORA_DIR / "adapter_model.safetensors").exists()
+    metrics = run_policy_eval(params, root)
+    for name in ("pretrain", "posttrain"):
+        m = metrics["models"][name]
+        assert m["with_video"]["samples"] == 4
+        assert 0 <= m["with_video"]["agent_code_accuracy"] <= 1
+        assert "expert_code_accuracy" in m["with_video"]
+        assert "expert_code_accuracy" not in m["without_video"]
+    json.dumps(metrics)
+
+    policy = load_policy(root / "models/posttrain")
+    assert isinstance(policy, BatchPolicy)
+    rng = np.random.default_rng(0)
+    video = rng.integers(0, 255, (16, 32, 32, 3), dtype=np.uint8)
+    policy.reset(0, video, "move the square left")
+    policy.reset(1, None, "move the square left")
+    policy.reset(2, video, None)
+    obs = {s: {"images": {"agentview": rng.integers(0, 255, (32, 32, 3), dtype=np.uint8)},
+               "state": np.zeros(8)} for s in range(3)}
+    actions = policy.act(obs)
+    assert set(actions) == {0, 1, 2}
+    for a in actions.values():
+        assert a.shape == (2, 7) and np.isfinite(a).all()
+    with pytest.raises(KeyError, match="never reset"):
+        policy.act({7: obs[0]})
+
+
+def test_pretrain_resumes_with_the_same_next_loss(policy_project, tmp_path, monkeypatch):
+    """Interrupt after step 4 (last checkpoint: step 3), rerun: the losses of a straight run."""
+    from safetensors.torch import load_file
+
+    from vivla.policy import train as T
+
+    straight = _copy(policy_project, tmp_path / "a")
+    resumed = _copy(policy_project, tmp_path / "b")
+    params = policy_params()
+    losses: dict[str, list] = {"a": [], "b": []}
+    run = {"name": "a", "interrupt_at": None}
+    original = T.PolicyTrainer.train_step
+
+    def step(self):
+        if self.step == run["interrupt_at"]:
+            raise KeyboardInterrupt
+        m = original(self)
+        losses[run["name"]].append((self.step, m["loss"]))
+        return m
+
+    monkeypatch.setattr(T.PolicyTrainer, "train_step", step)
+    run_pretrain(params, straight)
+    run.update(name="b", interrupt_at=4)
+    with pytest.raises(KeyboardInterrupt):
+        run_pretrain(params, resumed)
+    assert (resumed / "models/.pretrain.checkpoint").exists()
+    assert not (resumed / "models/pretrain").exists()
+    run["interrupt_at"] = None
+    summary = run_pretrain(params, resumed)
+    assert summary["resumed_from_step"] == 3
+    a = dict(losses["a"])
+    assert [s for s, _ in losses["b"]] == [1, 2, 3, 4, 4, 5, 6]   # step 4 redone after resume
+    for s, loss in losses["b"][4:]:
+        assert loss == pytest.approx(a[s], rel=1e-6, abs=1e-7)
+    wa = load_file(straight / "models/pretrain/model.safetensors")
+    wb = load_file(resumed / "models/pretrain/model.safetensors")
+    for k in wa:
+        torch.testing.assert_close(wa[k], wb[k], rtol=1e-5, atol=1e-6)
+
+
+def test_missing_inputs_are_named(policy_project, tmp_path):
+    shutil.copytree(policy_project / "data/pairs", tmp_path / "data/pairs")
+    with pytest.raises(FileNotFoundError, match="labels.json"):
+        run_pretrain(policy_params(), tmp_path)
+    with pytest.raises(FileNotFoundError, match="run `pretrain` first"):
+        run_posttrain(policy_params(), tmp_path)
+
+
+@pytest.mark.skipif(os.cpu_count() < 2, reason="needs two cores")
+def test_two_process_pretrain_through_accelerate(policy_project, tmp_path):
+    root = _copy(policy_project, tmp_path)
+    params_file = root / "params.yaml"
+    import yaml
+
+    params_file.write_text(yaml.safe_dump(policy_params(pretrain={"steps": 2}).model_dump(mode="json")))
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(Path(__file__).parents[2] / "src")}
+    # torchrun starts the two processes; Accelerator sees RANK / WORLD_SIZE and runs DDP over
+    # gloo (`accelerate launch --cpu` would need mpirun for several CPU processes).
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
+           "--master_port", "29517", "-m", "vivla.cli", "-p", str(params_file), "pretrain"]
+    r = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    info = json.loads((root / "metrics/pretrain.json").read_text())
+    assert info["processes"] == 2
+    assert (root / "models/pretrain/model.safetensors").exists()
