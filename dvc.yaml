@@ -86,3 +86,60 @@ stages:
     metrics:
       - metrics/lat_label.json:
           cache: false
+  pretrain:
+    cmd: vivla pretrain
+    deps:
+      - src/vivla/models/vivla
+      - src/vivla/policy/data.py
+      - src/vivla/policy/train.py
+      - data/demos
+      - data/pairs
+      - data/lat_labels
+    params:
+      - policy.pairs
+      - policy.labels
+      - policy.image_key
+      - policy.fps
+      - policy.model
+      - policy.mix
+      - policy.pretrain
+      - policy.seed
+    outs:
+      - models/pretrain
+    metrics:
+      - metrics/pretrain.json:
+          cache: false
+  posttrain:
+    cmd: vivla posttrain
+    deps:
+      - src/vivla/models/vivla
+      - src/vivla/policy/data.py
+      - src/vivla/policy/train.py
+      - models/pretrain
+      - data/demos
+      - data/pairs
+      - data/lat_labels
+    params:
+      - policy.mix
+      - policy.posttrain
+      - policy.seed
+    outs:
+      - models/posttrain
+    metrics:
+      - metrics/posttrain.json:
+          cache: false
+  policy_eval:
+    cmd: vivla policy_eval
+    deps:
+      - src/vivla/policy/evaluate.py
+      - models/pretrain
+      - models/posttrain
+      - data/demos
+      - data/pairs
+      - data/lat_labels
+    params:
+      - policy.eval
+      - policy.posttrain.robot
+    metrics:
+      - metrics/policy.json:
+          cache: false

@@ -105,6 +105,64 @@ lat:                          # latent action tokenizer (A3C): lat_train, lat_ev
   labels: data/lat_labels
   report_dir: reports/lat
 
+policy:                       # ViVLA at the paper's scale (Qwen2.5-VL from a local folder)
+  pairs: data/pairs
+  labels: data/lat_labels
+  image_key: observation.images.agentview
+  fps: 20.0
+  model:
+    backbone: null            # taken from backbone_path
+    backbone_path: models/Qwen2.5-VL-3B-Instruct   # a local copy; never downloaded
+    tokenizer_path: models/Qwen2.5-VL-3B-Instruct
+    tokenizer_vocab: 512      # unused with tokenizer_path
+    max_parallel_tokens: 128
+    max_video_groups: 32
+    video_frames: 32
+    image_size: 224
+    video_latents: 16
+    agent_latents: 1
+    num_action_queries: 8
+    action_chunk: 8
+    action_decoder_hidden: 1024
+    action_decoder_heads: 8
+    decoding: parallel
+    temporal_mask_max: 0.5    # paper: ratios in [0, 0.5] for both
+    spatial_mask_max: 0.5
+    code_loss_weight: 1.0
+    structure_loss_weight: 1.0
+    action_loss_weight: 1.0
+  mix:
+    reasoning: 0.4            # paper: 0.4
+    no_video: 0.1
+    localisation: 0.1
+  pretrain:
+    steps: 30000              # paper: 30k steps, global batch 256 (8 per device), lr 2e-5
+    batch_size: 256
+    lr: 2.0e-5
+    weight_decay: 0.0
+    grad_clip: 1.0
+    checkpoint_every: 1000
+    log_every: 50
+    mixed_precision: bf16
+    output: models/pretrain
+  posttrain:
+    robot: Panda
+    steps: 10000
+    batch_size: 64
+    lr: 2.0e-5
+    weight_decay: 0.0
+    grad_clip: 1.0
+    checkpoint_every: 1000
+    log_every: 50
+    mixed_precision: bf16
+    lora: {r: 32, alpha: 64, dropout: 0.05,
+           target_modules: [q_proj, k_proj, v_proj, o_proj, gate_proj, up_proj, down_proj]}
+    output: models/posttrain
+  eval:
+    samples: 1024
+    seed: 1
+  seed: 0
+
 tracking:                     # MLflow (MLFLOW_TRACKING_URI overrides tracking_uri)
   experiment: vivla-paper
   tracking_uri: sqlite:///mlruns.db

@@ -105,6 +105,64 @@ lat:                          # latent action tokenizer (A3C): lat_train, lat_ev
   labels: data/lat_labels
   report_dir: reports/lat
 
+policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
+  pairs: data/pairs           # seen pairs train; unseen pairs are only evaluated
+  labels: data/lat_labels     # latent codes of every episode (lat_label)
+  image_key: observation.images.agentview
+  fps: 20.0
+  model:                      # ViVLAConfig; a small random Qwen2.5-VL (same class as the paper's)
+    backbone: null            # null = TINY_BACKBONE (text 128 x 3 layers, vision 64 x 2)
+    backbone_path: null       # pretrained Qwen2.5-VL folder at the paper scale
+    tokenizer_path: null      # null = a byte-level BPE trained on the seen instructions
+    tokenizer_vocab: 512
+    max_parallel_tokens: 64   # MAX_N: START_LACT_n / START_ACT_n for n <= 64
+    max_video_groups: 16
+    video_frames: 16          # expert video frames (8 temporal groups)
+    image_size: 84            # video and observation frames (3 x 3 merged tokens each)
+    video_latents: 8          # expert latent actions predicted (x l_z tokens)
+    agent_latents: 1
+    num_action_queries: 4
+    action_chunk: 8
+    action_decoder_hidden: 128
+    action_decoder_heads: 4
+    decoding: parallel        # or autoregressive (the paper's ablation)
+    temporal_mask_max: 0.5    # masking ratios ~ U[0, max] (paper: 0.5, 0.5)
+    spatial_mask_max: 0.5
+    code_loss_weight: 1.0
+    structure_loss_weight: 1.0
+    action_loss_weight: 1.0
+  mix:                        # auxiliary sample kinds (the rest: full samples)
+    reasoning: 0.4            # expert latent actions only (paper: 0.4)
+    no_video: 0.1             # without the expert video (seen tasks need none)
+    localisation: 0.1         # where in the video is the agent's frame?
+  pretrain:
+    steps: 300
+    batch_size: 8
+    lr: 1.0e-3
+    weight_decay: 0.0
+    grad_clip: 1.0
+    checkpoint_every: 100
+    log_every: 10
+    mixed_precision: "no"
+    output: models/pretrain
+  posttrain:
+    robot: Panda              # the target robot (agent embodiment) post-trained on
+    steps: 150
+    batch_size: 8
+    lr: 1.0e-3
+    weight_decay: 0.0
+    grad_clip: 1.0
+    checkpoint_every: 50
+    log_every: 10
+    mixed_precision: "no"
+    lora: {r: 16, alpha: 32, dropout: 0.05,
+           target_modules: [q_proj, k_proj, v_proj, o_proj, gate_proj, up_proj, down_proj]}
+    output: models/posttrain
+  eval:
+    samples: 64               # held-out unseen-task samples, each with and without video
+    seed: 1
+  seed: 0
+
 tracking:                     # MLflow (MLFLOW_TRACKING_URI overrides tracking_uri)
   experiment: vivla
   tracking_uri: sqlite:///mlruns.db

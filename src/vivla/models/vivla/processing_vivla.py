@@ -162,6 +162,8 @@ class SequenceBuilder:
         self.header = self._tok("<|im_start|>user\n")
         self.footer = self._tok("<|im_end|>\n<|im_start|>assistant\n")
         self._instruction_cache: dict[str, list[int]] = {}
+        # (temporal, spatial) ratios used instead of drawing them (benchmarks, ablations)
+        self.fixed_mask_ratios: tuple[float, float] | None = None
 
     def _tok(self, text: str) -> list[int]:
         return self.tokenizer(text, add_special_tokens=False)["input_ids"]
@@ -219,8 +221,11 @@ class SequenceBuilder:
         if rng is None:
             return groups, None
         # Both ratios first, then the draws: r_t, r_s ~ U[0, max] per sample.
-        r_t = rng.uniform(0.0, self.config.temporal_mask_max)
-        r_s = rng.uniform(0.0, self.config.spatial_mask_max)
+        if self.fixed_mask_ratios is not None:
+            r_t, r_s = self.fixed_mask_ratios
+        else:
+            r_t = rng.uniform(0.0, self.config.temporal_mask_max)
+            r_s = rng.uniform(0.0, self.config.spatial_mask_max)
         drop = min(int(r_t * num_groups), num_groups - 1)
         if drop:
             groups = np.sort(rng.choice(num_groups, num_groups - drop, replace=False))
