@@ -228,7 +228,10 @@ def run_posttrain(params: Params, root: Path, tracker=None) -> dict[str, Any]:
     builder = SequenceBuilder(model.config, tokenizer)
     out = root / post.output
     mix = SampleMix(**policy.mix.model_dump())
-    fp = _fingerprint("posttrain", model.config, policy, post, {"source": str(source)})
+    # the pretrain run's own record identifies its weights (a re-run pretrain voids the checkpoint)
+    made_by = (source / "training.json").read_text() if (source / "training.json").exists() else ""
+    fp = _fingerprint("posttrain", model.config, policy, post,
+                      {"source": str(source), "source_run": made_by})
     trainer = PolicyTrainer(peft_model, builder, data, mix, post, policy.seed + 1, fp)
     summary = train_loop("posttrain", trainer, out.parent / f".{out.name}.checkpoint", tracker)
     trainable = sum(p.numel() for p in peft_model.parameters() if p.requires_grad)
