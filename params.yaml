@@ -15,7 +15,9 @@ sim:                          # LIBERO environments (demos and evaluation)
   hard_reset: false           # rebuild the model at each reset (2.3 s vs 0.25 s); same init states
 
 demos:                        # stage `demos`: scripted privileged demonstrator
-  suites: [libero_spatial, libero_object, libero_goal, libero_10]
+  # The tiny pipeline records one suite so `dvc repro` fits ~45 min on 2 cores; the
+  # demonstrator's coverage of all 40 tasks is measured with the override in README.
+  suites: [libero_object]
   tasks: null                 # task indices per suite; null = all 10
   robots:                     # who executes every task; role = how pairing uses the episodes
     - {robot: Panda, role: agent, episodes_per_task: 2}    # the agent (actions are trained on)
