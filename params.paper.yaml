@@ -5,6 +5,7 @@
 scale: paper
 seed: 0
 metrics_dir: metrics
+torch_threads: 0               # torch's default
 
 sim:                          # LIBERO environments (demos and evaluation)
   cameras: [agentview, robot0_eye_in_hand]

@@ -5,6 +5,9 @@
 scale: tiny
 seed: 0
 metrics_dir: metrics
+# Small models on 2 shared cores: a policy training step (batch 8, forward + backward)
+# took 0.19 s with 1 thread, 7.0 s with 2 (every small op waited for a descheduled thread).
+torch_threads: 1
 
 sim:                          # LIBERO environments (demos and evaluation)
   cameras: [agentview, robot0_eye_in_hand]

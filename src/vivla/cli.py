@@ -126,6 +126,10 @@ def run_stage(name: str, params_file: str | None, overrides: list[str], root: Pa
     params = load_params(params_file, overrides)
     stage = STAGES[name]
     section = getattr(params, stage.section)
+    if params.torch_threads:
+        import torch
+
+        torch.set_num_threads(params.torch_threads)
     t0 = time.perf_counter()
     with stage_run(name, params, section, root) as tracker:
         metrics = stage.run(params, root, tracker)

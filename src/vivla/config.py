@@ -365,6 +365,8 @@ class Params(StrictModel):
 
     scale: Literal["tiny", "paper"] = "tiny"
     seed: int = 0
+    torch_threads: Annotated[int, Field(ge=0)] = Field(
+        default=0, description="torch intra-op threads for every stage; 0 = torch's default.")
     metrics_dir: str = "metrics"
     sim: SimParams = SimParams()
     demos: DemosParams = DemosParams()
