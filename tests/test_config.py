@@ -10,7 +10,9 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_default_params_file_is_tiny_scale_and_valid():
     params = load_params(ROOT / "params.yaml")
     assert params.scale == "tiny"
-    assert len(params.demos.suites) == 4  # every suite, few episodes: the pipeline's tiny data
+    # one suite keeps `dvc repro` within its budget on 2 cores; its split still has unseen tasks
+    assert params.demos.suites == ["libero_object"]
+    assert params.split.unseen["libero_object"]
     assert [r.robot for r in params.demos.robots] == ["Panda", "UR5e"]
 
 
