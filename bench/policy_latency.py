@@ -88,6 +88,8 @@ def main() -> None:
     params = load_params(args.params, [f"policy.model.video_frames={args.video_frames}",
                                        f"policy.model.max_video_groups={args.video_frames // 2}",
                                        f"policy.model.image_size={args.image_size}"])
+    if params.torch_threads:
+        torch.set_num_threads(params.torch_threads)
     cfg = policy_config(params.policy, {"codebook_size": params.lat.model.codebook_size,
                                         "num_latent_tokens": params.lat.model.num_latent_tokens})
     tok = build_tiny_tokenizer(["put the black bowl on the plate"], 300)
@@ -119,6 +121,17 @@ def main() -> None:
         lambda: parallel_decode(model, builder, [prefix], [sample.observation],
                                 [sample.instruction]), args.repeats)
 
+    def prompt_only():
+        """The observation and instruction on the cached prefix: work both decoders share."""
+        from vivla.models.vivla.decoding import _forward_steps
+        from vivla.models.vivla.processing_vivla import _Layout
+
+        lay, vision = _Layout(prefix.next_position), []
+        builder.prompt_rest(lay, vision, sample.observation, sample.instruction)
+        _forward_steps(model, [prefix], [lay], [vision])
+
+    t_prompt = statistics.median(timed(prompt_only, args.repeats))
+
     def uncached():
         p = encode_prefix(model, builder, sample.video, sample.video_times)
         parallel_decode(model, builder, [p], [sample.observation], [sample.instruction])
@@ -149,6 +162,9 @@ def main() -> None:
     print(f"decoding   token-by-token {t_seq * 1e3:8.1f} ms ({seq.forwards} forwards) | parallel "
           f"{t_par * 1e3:8.1f} ms ({par.forwards} forward) | ratio {t_seq / t_par:5.1f} "
           f"for {decoded} tokens decoded (ratio / tokens = {t_seq / t_par / decoded:.2f}; target >= 0.7)")
+    print(f"           without the shared prompt forward ({t_prompt * 1e3:.1f} ms): "
+          f"{(t_seq - t_prompt) * 1e3:.1f} / {(t_par - t_prompt) * 1e3:.1f} ms = "
+          f"{(t_seq - t_prompt) / (t_par - t_prompt):.1f}")
     print(f"prefix     cached {t_cached * 1e3:8.1f} ms | recomputed {t_full * 1e3:8.1f} ms per step "
           f"| ratio {t_cached / t_full:.3f} (target < 0.3)")
     print(f"masking    0.5/0.5 {t_masked * 1e3:8.1f} ms | none {t_unmasked * 1e3:8.1f} ms per "
