@@ -211,6 +211,7 @@ class LatModelParams(StrictModel):
     decoder_hidden_size: PosInt = 128
     decoder_layers: PosInt = 2
     decoder_patch_size: PosInt = 8
+    decoder_code_to_patches: bool = False
     discriminator: Literal["none", "local", "local_global"] = "local_global"
     discriminator_hidden_size: PosInt = 96
     discriminator_layers: PosInt = 2
@@ -221,6 +222,8 @@ class LatModelParams(StrictModel):
     vq_weight: NonNegFloat = 1.0
     cycle_weight: NonNegFloat = 0.5
     gan_weight: NonNegFloat = 0.05
+    motion_weight: NonNegFloat = 0.0
+    motion_threshold: Annotated[float, Field(gt=0)] = 0.05
 
 
 class LatVariantParams(StrictModel):
@@ -254,6 +257,19 @@ class LatParams(StrictModel):
     weight_decay: NonNegFloat = 0.01
     restart_dead_codes_every: Annotated[int, Field(ge=0)] = Field(
         default=25, description="Steps between dead-code restarts (0: never).")
+    vq_warmup_steps: Annotated[int, Field(ge=0)] = Field(
+        default=0, description="Steps the decoder sees the continuous latent (the codebook "
+        "is fitted to it meanwhile) before quantization ramps in; a random encoder's codes "
+        "carry no motion, the decoder learns to ignore them and the codebook collapses.")
+    vq_ramp_steps: Annotated[int, Field(ge=0)] = Field(
+        default=0, description="Steps over which quantization then ramps from continuous "
+        "to the straight-through codes (0: at once).")
+    a3c_start_step: Annotated[int, Field(ge=0)] = Field(
+        default=0, description="Steps of reconstruction + VQ only before the cycle and GAN "
+        "terms switch on (codes must mean something before a cycle can recover them).")
+    a3c_ramp_steps: Annotated[int, Field(ge=0)] = Field(
+        default=0, description="Steps over which the cycle and GAN weights then ramp "
+        "linearly from 0 to their value (0: at once).")
     checkpoint_every: PosInt = Field(default=100, description="Steps between resumable checkpoints.")
     log_every: PosInt = 10
     eval_pairs: PosInt = Field(default=256, description="Held-out frame pairs for evaluation.")

@@ -4,10 +4,11 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from vivla.config import parse_params
 from vivla.latent.data import FramePairs, episode_table, split_tables, step_batch
-from vivla.latent.train import TokenizerTrainer, run_lat_train, variant_config
+from vivla.latent.train import TokenizerTrainer, run_lat_train, variant_config, warmup_scale
 from vivla.models.latent_action import LatentActionTokenizer
 
 TINY_MODEL = {"image_size": 32, "dinov2": {"hidden_size": 32, "num_hidden_layers": 1,
@@ -36,8 +37,26 @@ def test_seen_episodes_only_and_batches_by_step(square_project):
     np.testing.assert_array_equal(step_batch(100, 4, 0, 7), step_batch(100, 4, 0, 7))
 
 
+def test_cached_frames_equal_the_decoded_ones(square_project):
+    seen, _ = split_tables(episode_table(square_project, "data/pairs"))
+    args = (square_project, seen, "observation.images.agentview", 4, 2, 16)
+    cached, uncached = FramePairs.from_table(*args), FramePairs.from_table(*args)
+    uncached.cache_mb = 0                                        # over budget: decode per pair
+    idx = step_batch(len(cached), 7, seed=0, step=3)
+    a, b = cached.batch(idx), uncached.batch(idx)
+    assert cached._cached_bytes > 0 and uncached._cached_bytes == 0
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+
+
+def test_warmup_scale_is_off_then_ramps():
+    assert [warmup_scale(s, 2, 4) for s in range(7)] == [0, 0, 0.25, 0.5, 0.75, 1, 1]
+    assert warmup_scale(0, 0, 0) == 1 and warmup_scale(5, 5, 0) == 1
+
+
 def test_resume_gives_the_same_next_losses_as_an_uninterrupted_run(square_project, tmp_path):
-    params = lat_params()
+    # the warm-ups change phase across the resume point (step 3)
+    params = lat_params(vq_warmup_steps=2, vq_ramp_steps=2, a3c_start_step=3, a3c_ramp_steps=2)
     lat = params.lat
     seen, _ = split_tables(episode_table(square_project, "data/pairs"))
     data = FramePairs.from_table(square_project, seen, lat.image_key, 4, 2, 32)

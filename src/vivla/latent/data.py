@@ -4,12 +4,14 @@ The ``pairs`` stage's ``episodes.parquet`` lists every episode of every store
 with its split; training reads only ``seen`` episodes, so no episode of an
 unseen task reaches the tokenizer. Batches are drawn by step (``step_batch``):
 batch k is a pure function of (seed, k), so a resumed run sees exactly the
-batches an uninterrupted run would have seen.
+batches an uninterrupted run would have seen. Frames are decoded and resized
+once per episode and kept (up to ``cache_mb``): PNG decoding per pair cost more
+than a tiny tokenizer step.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +41,9 @@ class FramePairs:
     embodiment_ids: list[np.ndarray]     # per window dataset: embodiment id per episode index
     embodiments: list[str]               # id -> name
     image_size: int
+    cache_mb: float = 1024.0             # resized frames kept in memory (float32)
+    _cache: dict = field(default_factory=dict, repr=False)
+    _cached_bytes: int = 0
 
     @classmethod
     def from_table(cls, root: Path, table: pd.DataFrame, image_key: str, horizon: int,
@@ -76,11 +81,41 @@ class FramePairs:
                 "episode_index": it["episode_index"], "frame_index": it["frame_index"],
                 "source": torch.tensor(k)}
 
+    def _episode(self, k: int, episode: int) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """(model frames (T, 3, S, S), state (T, D)) of one episode, or None past the budget."""
+        key = (k, episode)
+        if key not in self._cache:
+            store = self.windows[k].store
+            nbytes = store.episodes[episode]["length"] * 3 * self.image_size ** 2 * 4
+            if self._cached_bytes + nbytes > self.cache_mb * 2 ** 20:
+                return None
+            frames = to_model_frames(torch.from_numpy(store.read_frames(
+                episode, self.windows[k].image_keys[0])), self.image_size)
+            state = torch.from_numpy(np.array(store.read_vectors(episode, schema.STATE_KEY)))
+            self._cache[key] = (frames, state)
+            self._cached_bytes += nbytes
+        return self._cache[key]
+
+    def _pair(self, i: int) -> dict[str, torch.Tensor]:
+        k, j = self._locate(int(i))
+        w = self.windows[k]
+        e, t = (int(v) for v in w._index[j])
+        cached = self._episode(k, e)
+        if cached is None:                       # over the cache budget: decode this pair
+            it = self.item(i)
+            frames = to_model_frames(it["frames"], self.image_size)
+            return {"frames": frames, "state": it["state"], "embodiment": it["embodiment"],
+                    "episode_index": it["episode_index"], "frame_index": it["frame_index"],
+                    "source": it["source"]}
+        at = t + w.offsets
+        return {"frames": cached[0][at], "state": cached[1][at],
+                "embodiment": torch.tensor(self.embodiment_ids[k][e]),
+                "episode_index": torch.tensor(e), "frame_index": torch.tensor(t),
+                "source": torch.tensor(k)}
+
     def batch(self, indices: np.ndarray) -> dict[str, torch.Tensor]:
-        items = [self.item(i) for i in indices]
-        frames = torch.stack([it["frames"] for it in items])          # (B, 2, H, W, 3)
-        frames = to_model_frames(frames.flatten(0, 1), self.image_size).view(
-            len(items), 2, 3, self.image_size, self.image_size)
+        items = [self._pair(i) for i in indices]
+        frames = torch.stack([it["frames"] for it in items])          # (B, 2, 3, S, S)
         out = {"frame_t": frames[:, 0], "frame_th": frames[:, 1]}
         for key in ("embodiment", "episode_index", "frame_index", "source"):
             out[key] = torch.stack([it[key] for it in items])

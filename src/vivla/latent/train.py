@@ -36,6 +36,14 @@ def variant_config(lat: LatParams, name: str) -> LatentActionConfig:
     return LatentActionConfig(**{**lat.model.model_dump(), **overrides})
 
 
+def warmup_scale(step: int, start: int, ramp: int) -> float:
+    """0 before ``start``, then linear to 1 over ``ramp`` steps (the quantization and the
+    cycle / GAN warm-ups)."""
+    if step < start:
+        return 0.0
+    return 1.0 if ramp == 0 else min(1.0, (step - start + 1) / ramp)
+
+
 class TokenizerTrainer:
     """One variant's model, optimizers, buffer and step; ``train_step`` does one update."""
 
@@ -61,7 +69,9 @@ class TokenizerTrainer:
         self.fingerprint = params_hash({"config": config.to_dict(), "seed": lat.seed,
                                         "lr": lat.lr, "d_lr": lat.discriminator_lr,
                                         "wd": lat.weight_decay, "batch": lat.batch_size,
-                                        "horizon": lat.horizon, "stride": lat.stride})
+                                        "horizon": lat.horizon, "stride": lat.stride,
+                                        "warmup": [lat.vq_warmup_steps, lat.vq_ramp_steps,
+                                                   lat.a3c_start_step, lat.a3c_ramp_steps]})
 
     @property
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
@@ -72,11 +82,17 @@ class TokenizerTrainer:
         x, y = batch["frame_t"].to(dev), batch["frame_th"].to(dev)
         gen = torch.Generator().manual_seed(int(1_000_003 * self.lat.seed + self.step))
         self.model.train()
-        out = generator_step(self.model, x, y, self.buffer, gen)
+        lat = self.lat
+        scale = warmup_scale(self.step, lat.a3c_start_step, lat.a3c_ramp_steps)
+        quantize = warmup_scale(self.step, lat.vq_warmup_steps, lat.vq_ramp_steps)
+        out = generator_step(self.model, x, y, self.buffer, gen, a3c_scale=scale,
+                             quantize=quantize)
         self.opt_g.zero_grad(set_to_none=True)
         self.accelerator.backward(out.loss)
         self.opt_g.step()
         metrics = dict(out.metrics)
+        metrics["a3c_scale"] = scale
+        metrics["quantize"] = quantize
         if self.opt_d is not None:
             d_loss = discriminator_loss(self.model, y, out.fakes)
             self.opt_d.zero_grad(set_to_none=True)

@@ -2,6 +2,7 @@
 
 import pytest
 import torch
+from torch import nn
 
 from vivla.models.latent_action import LatentActionConfig, LatentActionTokenizer
 from vivla.models.latent_action.modeling_latent_action import VectorQuantizer
@@ -44,6 +45,30 @@ def test_straight_through_gradient_reaches_the_encoder_output_unchanged():
     weight = torch.randn_like(q.z_q)
     (q.z_q * weight).sum().backward()
     torch.testing.assert_close(z_e.grad, weight)               # backward = identity
+
+
+def test_vq_warm_up_passes_the_continuous_latent_and_still_fits_the_codebook():
+    vq = VectorQuantizer(8, 4, commitment=0.25, decay=0.9)
+    z_e = torch.randn(5, 3, 4, requires_grad=True)
+    off, half = vq(z_e, strength=0.0), vq(z_e, strength=0.5)
+    torch.testing.assert_close(off.z_q, z_e)                    # the decoder sees z_e itself
+    torch.testing.assert_close(half.z_q, 0.5 * (z_e + vq.lookup(half.indices)))
+    torch.testing.assert_close(off.indices, vq(z_e).indices)    # codes are still assigned
+    off.loss.backward()                                         # no commitment pull on z_e ...
+    assert z_e.grad is None or torch.all(z_e.grad == 0)
+    assert vq.codebook.weight.grad.abs().sum() > 0              # ... but the codebook is fitted
+
+
+def test_decoder_codes_reach_every_patch_when_asked():
+    x, _ = frames(2)
+    for flag in (False, True):
+        torch.manual_seed(0)
+        model = LatentActionTokenizer(small_config(decoder_code_to_patches=flag))
+        nn.init.normal_(model.decoder.to_pixels.weight, std=0.02)
+        z = torch.zeros(2, 3, 16, requires_grad=True)
+        model.decode(x, z).sum().backward()
+        assert z.grad.abs().sum() > 0
+        assert (model.decoder.code_to_patches is not None) == flag
 
 
 def test_vq_usage_and_dead_code_restart():

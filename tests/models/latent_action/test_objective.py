@@ -2,10 +2,12 @@
 
 import pytest
 import torch
+import torch.nn.functional as F
 
 from vivla.models.latent_action import LatentActionTokenizer
 from vivla.models.latent_action.buffer import LatentActionBuffer
-from vivla.models.latent_action.objective import cycle_targets, discriminator_loss, generator_step
+from vivla.models.latent_action.objective import (cycle_targets, discriminator_loss, generator_step,
+                                                  motion_weights, reconstruction_loss)
 
 from .test_modeling_latent_action import frames, small_config
 
@@ -98,3 +100,58 @@ def test_every_ablation_trains_through_the_same_code_path(overrides):
     assert ("loss/gan_generator" in step.metrics) == (overrides.get("discriminator") != "none")
     assert len(buf) == min(2, model.config.buffer_batches)
     assert torch.isfinite(step.loss)
+
+
+def test_motion_weights_are_one_where_nothing_changes_and_capped_where_it_does():
+    x = torch.full((2, 3, 8, 8), 0.5)
+    y = x.clone()
+    y[0, :, :2, :2] += 0.02                        # below the threshold: partial weight
+    y[1, :, 4:, 4:] -= 0.3                         # far above it: capped at 1 + weight
+    w = motion_weights(x, y, weight=9.0, threshold=0.05)
+    assert w.shape == (2, 1, 8, 8)
+    assert torch.all(w[0, 0, 2:, :] == 1) and torch.all(w[1, 0, :4, :] == 1)
+    torch.testing.assert_close(w[0, 0, :2, :2], torch.full((2, 2), 1 + 9 * 0.4))
+    torch.testing.assert_close(w[1, 0, 4:, 4:], torch.full((4, 4), 10.0))
+
+
+def test_motion_weighted_loss_is_a_normalised_weighted_mean():
+    torch.manual_seed(0)
+    x, y = torch.rand(2, 3, 8, 8), torch.rand(2, 3, 8, 8)
+    pred = torch.rand(2, 3, 8, 8)
+    # weight 0 is the plain MSE; identical frames weigh every pixel 1: the plain MSE again
+    torch.testing.assert_close(reconstruction_loss(pred, x, y, 0.0, 0.05), F.mse_loss(pred, y))
+    torch.testing.assert_close(reconstruction_loss(pred, y, y, 9.0, 0.05), F.mse_loss(pred, y))
+    # a uniform error costs the same whatever the weights (the loss is normalised)
+    torch.testing.assert_close(reconstruction_loss(y + 0.1, x, y, 9.0, 0.05),
+                               torch.tensor(0.01))
+
+
+def test_motion_weighting_makes_copying_the_first_frame_cost_more():
+    # A decoder that copies I_t is wrong only where the frames differ; the weighted
+    # loss must charge that more than the plain MSE, and a 'prediction' wrong only
+    # where nothing moves less.
+    x = torch.zeros(1, 3, 16, 16)
+    y = x.clone()
+    y[..., :4, :4] = 1.0                           # 1/16 of the pixels move
+    plain, weighted = (reconstruction_loss(x, x, y, w, 0.05) for w in (0.0, 9.0))
+    assert weighted > 5 * plain
+    static_error = y.clone()
+    static_error[..., 8:12, 8:12] = 1.0
+    assert reconstruction_loss(static_error, x, y, 9.0, 0.05) < \
+        reconstruction_loss(static_error, x, y, 0.0, 0.05)
+
+
+def test_a3c_terms_are_off_until_their_warm_up_scale_is_positive():
+    model = LatentActionTokenizer(small_config())
+    x, y = frames()
+    buf = LatentActionBuffer(4)
+    off = generator_step(model, x, y, buf, torch.Generator().manual_seed(0), a3c_scale=0.0)
+    assert "loss/cycle" not in off.metrics and "loss/gan_generator" not in off.metrics
+    torch.testing.assert_close(off.loss, torch.tensor(off.metrics["loss/reconstruction"]
+                                                      + off.metrics["loss/vq"]))
+    on = generator_step(model, x, y, buf, torch.Generator().manual_seed(0), a3c_scale=0.5)
+    full = generator_step(model, x, y, buf, torch.Generator().manual_seed(0), a3c_scale=1.0)
+    assert "loss/cycle" in on.metrics and "loss/gan_generator" in on.metrics
+    base = off.loss.item()
+    torch.testing.assert_close(torch.tensor(on.loss.item() - base),
+                               torch.tensor(0.5 * (full.loss.item() - base)), rtol=1e-4, atol=1e-6)

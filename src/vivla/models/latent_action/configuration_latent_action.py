@@ -39,6 +39,9 @@ class LatentActionConfig(PretrainedConfig):
         decoder_hidden_size (`int`, 128), decoder_layers (`int`, 2): spatial
             transformer that reconstructs I_{t+H} [768, 12].
         decoder_patch_size (`int`, 8): pixel patch size of decoder and discriminator.
+        decoder_code_to_patches (`bool`, False): besides the l_z code tokens the decoder
+            attends to [the paper's design], add a projection of the whole latent action
+            to every patch token, so a code changes every patch from the first step.
         discriminator (`str`, "local_global"): "none", "local" (patch logits) or
             "local_global" (patch logits + conv/global-pool logit).
         discriminator_hidden_size (`int`, 96), discriminator_layers (`int`, 2) [768, 12].
@@ -48,6 +51,13 @@ class LatentActionConfig(PretrainedConfig):
         buffer_batches (`int`, 4): previous batches of latent actions kept in the
             buffer B [4]; 0 uses the current batch only (the ablation).
         recon_weight, vq_weight, cycle_weight, gan_weight (`float`): loss weights.
+        motion_weight (`float`, 0.0): extra reconstruction weight of a pixel that
+            changes between I_t and I_{t+H}: w = 1 + motion_weight * min(|I_{t+H} -
+            I_t| / motion_threshold, 1), the loss a w-weighted mean. 0 is the plain
+            MSE [0]; at 64 px the arm is ~10% of the pixels and a decoder copying I_t
+            wins most of the plain MSE without reading the codes.
+        motion_threshold (`float`, 0.05): mean-over-channels change (frames in
+            [0, 1]) at which a pixel counts as fully moving.
     """
 
     model_type = "vivla_latent_action"
@@ -71,6 +81,7 @@ class LatentActionConfig(PretrainedConfig):
         decoder_hidden_size: int = 128,
         decoder_layers: int = 2,
         decoder_patch_size: int = 8,
+        decoder_code_to_patches: bool = False,
         discriminator: str = "local_global",
         discriminator_hidden_size: int = 96,
         discriminator_layers: int = 2,
@@ -81,6 +92,8 @@ class LatentActionConfig(PretrainedConfig):
         vq_weight: float = 1.0,
         cycle_weight: float = 0.5,
         gan_weight: float = 0.05,
+        motion_weight: float = 0.0,
+        motion_threshold: float = 0.05,
         **kwargs,
     ):
         if discriminator not in DISCRIMINATORS:
@@ -88,6 +101,9 @@ class LatentActionConfig(PretrainedConfig):
         if image_size % decoder_patch_size:
             raise ValueError(f"image_size {image_size} is not a multiple of decoder_patch_size "
                              f"{decoder_patch_size}")
+        if motion_weight < 0 or motion_threshold <= 0:
+            raise ValueError(f"motion_weight must be >= 0 and motion_threshold > 0, got "
+                             f"{motion_weight} and {motion_threshold}")
         if buffer_batches < 0:
             raise ValueError(f"buffer_batches must be >= 0, got {buffer_batches}")
         self.image_size = image_size
@@ -108,6 +124,7 @@ class LatentActionConfig(PretrainedConfig):
         self.decoder_hidden_size = decoder_hidden_size
         self.decoder_layers = decoder_layers
         self.decoder_patch_size = decoder_patch_size
+        self.decoder_code_to_patches = decoder_code_to_patches
         self.discriminator = discriminator
         self.discriminator_hidden_size = discriminator_hidden_size
         self.discriminator_layers = discriminator_layers
@@ -118,4 +135,6 @@ class LatentActionConfig(PretrainedConfig):
         self.vq_weight = vq_weight
         self.cycle_weight = cycle_weight
         self.gan_weight = gan_weight
+        self.motion_weight = motion_weight
+        self.motion_threshold = motion_threshold
         super().__init__(**kwargs)

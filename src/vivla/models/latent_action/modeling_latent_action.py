@@ -115,11 +115,15 @@ class VectorQuantizer(nn.Module):
     def lookup(self, indices: torch.Tensor) -> torch.Tensor:
         return self.codebook(indices)
 
-    def forward(self, z_e: torch.Tensor) -> Quantized:
+    def forward(self, z_e: torch.Tensor, strength: float = 1.0) -> Quantized:
+        """Quantize ``z_e``; ``strength`` < 1 (a warm-up) passes ``z_e + strength * (e - z_e)``,
+        0 the continuous latent, with the commitment loss scaled alike; the codebook is
+        fitted to the latents whatever the strength (online k-means with the restarts)."""
         indices = self.distances(z_e).argmin(-1)
         e = self.codebook(indices)
-        loss = F.mse_loss(e, z_e.detach()) + self.commitment * F.mse_loss(z_e, e.detach())
-        z_q = z_e + (e - z_e).detach()  # straight-through estimator
+        loss = F.mse_loss(e, z_e.detach()) + strength * self.commitment * F.mse_loss(
+            z_e, e.detach())
+        z_q = z_e + strength * (e - z_e).detach()  # straight-through estimator at strength 1
         counts = torch.bincount(indices.flatten(), minlength=self.size).float()
         share = counts / counts.sum()
         if self.training:
@@ -200,6 +204,10 @@ class FrameDecoder(nn.Module):
         self.embed = PatchEmbed(config.image_size, p, d)
         self.code_proj = nn.Linear(config.code_dim, d)
         self.code_pos = nn.Parameter(torch.zeros(1, config.num_latent_tokens, d))
+        # Optionally the whole latent action is also added to every patch token, so the
+        # codes reach each patch from the first step instead of through attention alone.
+        self.code_to_patches = (nn.Linear(config.num_latent_tokens * config.code_dim, d)
+                                if config.decoder_code_to_patches else None)
         self.transformer = SpatialTransformer(d, config.decoder_layers, config.num_heads,
                                               config.mlp_ratio)
         self.to_pixels = nn.Linear(d, p * p * 3)
@@ -209,6 +217,8 @@ class FrameDecoder(nn.Module):
     def forward(self, frame_t: torch.Tensor, z_q: torch.Tensor) -> torch.Tensor:
         b, _, h, w = frame_t.shape
         tokens = self.embed(frame_t)
+        if self.code_to_patches is not None:
+            tokens = tokens + self.code_to_patches(z_q.flatten(1)).unsqueeze(1)
         n = tokens.shape[1]
         x = torch.cat([tokens, self.code_proj(z_q) + self.code_pos], dim=1)
         x = self.to_pixels(self.transformer(x)[:, :n])                     # (B, N, p*p*3)
@@ -293,10 +303,10 @@ class LatentActionTokenizer(PreTrainedModel):
         return [p for name, p in self.named_parameters()
                 if not name.startswith("discriminator.") and p.requires_grad]
 
-    def encode(self, frame_t: torch.Tensor, frame_th: torch.Tensor) -> tuple[torch.Tensor,
-                                                                             Quantized]:
+    def encode(self, frame_t: torch.Tensor, frame_th: torch.Tensor, quantize: float = 1.0
+               ) -> tuple[torch.Tensor, Quantized]:
         z_e = self.encoder(frame_t, frame_th)
-        return z_e, self.quantizer(z_e)
+        return z_e, self.quantizer(z_e, quantize)
 
     def decode(self, frame_t: torch.Tensor, z_q: torch.Tensor) -> torch.Tensor:
         return self.decoder(frame_t, z_q)
@@ -314,7 +324,9 @@ class LatentActionTokenizer(PreTrainedModel):
         z_e = self.encoder(frame_t, frame_th)
         return self.quantizer.distances(z_e).argmin(-1)
 
-    def forward(self, frame_t: torch.Tensor, frame_th: torch.Tensor) -> LatentActionOutput:
-        z_e, q = self.encode(frame_t, frame_th)
+    def forward(self, frame_t: torch.Tensor, frame_th: torch.Tensor,
+                quantize: float = 1.0) -> LatentActionOutput:
+        """``quantize`` < 1 only in the training warm-up (see ``VectorQuantizer.forward``)."""
+        z_e, q = self.encode(frame_t, frame_th, quantize)
         return LatentActionOutput(z_e, q.z_q, q.indices, q.loss, q.perplexity,
                                   self.decode(frame_t, q.z_q))

@@ -1,7 +1,10 @@
 """The A3C training objective of the latent action tokenizer, one step at a time.
 
 Generator side (encoder, quantizer, decoder):
-    L = w_rec * MSE(D(I_t, z_q), I_{t+H}) + w_vq * L_VQ + w_c * L_C + w_gan * L_GAN^D
+    L = w_rec * L_rec + w_vq * L_VQ + s * (w_c * L_C + w_gan * L_GAN^D)
+where L_rec is the MSE of D(I_t, z_q) against I_{t+H}, weighted up where the two
+frames differ (``motion_weights``; plain MSE when ``motion_weight`` is 0), and
+s in [0, 1] is the trainer's warm-up scale of the A3C terms;
 where the action-centric cycle loss L_C samples code indices z_s from the
 latent action buffer (previous B batches; the current batch when B = 0),
 decodes them onto frames I_c of the batch, re-encodes (I_c, I_g) and scores
@@ -40,6 +43,25 @@ def psnr(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return (10 * torch.log10(1.0 / mse.clamp_min(1e-10))).mean()
 
 
+def motion_weights(frame_t: torch.Tensor, frame_th: torch.Tensor, weight: float,
+                   threshold: float) -> torch.Tensor:
+    """Per-pixel reconstruction weights (B, 1, H, W): 1 where nothing changes, up to
+    ``1 + weight`` where the mean-over-channels change reaches ``threshold``."""
+    change = (frame_th - frame_t).abs().mean(1, keepdim=True)
+    return 1.0 + weight * (change / threshold).clamp(max=1.0)
+
+
+def reconstruction_loss(pred: torch.Tensor, frame_t: torch.Tensor, frame_th: torch.Tensor,
+                        weight: float, threshold: float) -> torch.Tensor:
+    """Motion-weighted MSE: sum(w * err^2) / sum(w), so a uniform error e gives e^2
+    whatever the weights, and ``weight = 0`` is exactly ``F.mse_loss``."""
+    err = (pred - frame_th).pow(2)
+    if weight == 0:
+        return err.mean()
+    w = motion_weights(frame_t, frame_th, weight, threshold).detach()
+    return (w * err).sum() / (w.sum() * err.shape[1])
+
+
 def _adversarial(logits: tuple[torch.Tensor, torch.Tensor | None], real: bool) -> torch.Tensor:
     local, glob = logits
     target = torch.ones_like if real else torch.zeros_like
@@ -61,30 +83,35 @@ def cycle_targets(buffer: LatentActionBuffer, current: torch.Tensor,
 
 def generator_step(model: LatentActionTokenizer, frame_t: torch.Tensor, frame_th: torch.Tensor,
                    buffer: LatentActionBuffer,
-                   generator: torch.Generator | None = None) -> GeneratorStep:
+                   generator: torch.Generator | None = None,
+                   a3c_scale: float = 1.0, quantize: float = 1.0) -> GeneratorStep:
+    """One generator loss; ``a3c_scale`` (warm-up) multiplies the cycle and GAN terms,
+    which are skipped at 0; ``quantize`` < 1 (warm-up) lets the decoder see the latent
+    partly continuous."""
     cfg = model.config
-    out = model(frame_t, frame_th)
-    rec = F.mse_loss(out.reconstruction, frame_th)
+    out = model(frame_t, frame_th, quantize)
+    rec = reconstruction_loss(out.reconstruction, frame_t, frame_th, cfg.motion_weight,
+                              cfg.motion_threshold)
     loss = cfg.recon_weight * rec + cfg.vq_weight * out.vq_loss
     metrics = {"loss/reconstruction": rec.item(), "loss/vq": out.vq_loss.item(),
                "psnr": psnr(out.reconstruction, frame_th).item(),
                "codebook/perplexity": out.perplexity.item()}
     fakes = [out.reconstruction]
-    if cfg.cycle:
+    if cfg.cycle and a3c_scale > 0:
         targets = cycle_targets(buffer, out.indices, generator)
         perm = torch.randperm(frame_t.shape[0], generator=generator).to(frame_t.device)
         frame_c = frame_t[perm]                      # other samples: often another embodiment
         generated = model.decode_codes(frame_c, targets)
         logits = model.code_logits(model.encoder(frame_c, generated))
         cyc = F.cross_entropy(logits.flatten(0, 1), targets.flatten())
-        loss = loss + cfg.cycle_weight * cyc
+        loss = loss + a3c_scale * cfg.cycle_weight * cyc
         metrics["loss/cycle"] = cyc.item()
         metrics["cycle_accuracy"] = (logits.argmax(-1) == targets).float().mean().item()
         fakes.append(generated)
     fakes_t = torch.cat(fakes)
-    if model.discriminator is not None:
+    if model.discriminator is not None and a3c_scale > 0:
         g_adv = _adversarial(model.discriminator(fakes_t), real=True)
-        loss = loss + cfg.gan_weight * g_adv
+        loss = loss + a3c_scale * cfg.gan_weight * g_adv
         metrics["loss/gan_generator"] = g_adv.item()
     metrics["loss/generator"] = loss.item()
     return GeneratorStep(loss, fakes_t, out.indices, out.z_e, metrics)
