@@ -217,6 +217,8 @@ class LatModelParams(StrictModel):
     discriminator_layers: PosInt = 2
     cycle: bool = True
     cycle_temperature: Annotated[float, Field(gt=0)] = 1.0
+    cycle_through_decoder: bool = True
+    cycle_codebook_grad: bool = True
     buffer_batches: Annotated[int, Field(ge=0)] = 4
     recon_weight: NonNegFloat = 1.0
     vq_weight: NonNegFloat = 1.0

@@ -93,7 +93,7 @@ class TokenizerTrainer:
         metrics = dict(out.metrics)
         metrics["a3c_scale"] = scale
         metrics["quantize"] = quantize
-        if self.opt_d is not None:
+        if self.opt_d is not None and scale > 0:   # no GAN term yet: nothing to train it for
             d_loss = discriminator_loss(self.model, y, out.fakes)
             self.opt_d.zero_grad(set_to_none=True)
             self.accelerator.backward(d_loss)

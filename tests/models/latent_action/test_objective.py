@@ -155,3 +155,24 @@ def test_a3c_terms_are_off_until_their_warm_up_scale_is_positive():
     base = off.loss.item()
     torch.testing.assert_close(torch.tensor(on.loss.item() - base),
                                torch.tensor(0.5 * (full.loss.item() - base)), rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize("through_decoder, codebook_grad", [(False, False), (True, False),
+                                                             (False, True)])
+def test_cycle_gradient_to_decoder_and_codebook_can_be_cut(through_decoder, codebook_grad):
+    torch.manual_seed(0)
+    cfg = small_config(recon_weight=0.0, vq_weight=0.0, gan_weight=0.0, cycle_weight=1.0,
+                       discriminator="none", cycle_through_decoder=through_decoder,
+                       cycle_codebook_grad=codebook_grad)
+    model = LatentActionTokenizer(cfg)
+    torch.nn.init.normal_(model.decoder.to_pixels.weight, std=0.02)   # a decoder that renders
+    x, y = frames(8)
+    buf = LatentActionBuffer(1)
+    buf.push(torch.randint(0, 8, (8, 3), generator=torch.Generator().manual_seed(3)),
+             torch.zeros(8, dtype=torch.long))
+    step = generator_step(model, x, y, buf, torch.Generator().manual_seed(0))
+    step.loss.backward()
+    grad = lambda p: 0.0 if p.grad is None else p.grad.abs().sum().item()  # noqa: E731
+    assert grad(model.encoder.to_code.weight) > 0                      # the encoder always learns
+    assert (grad(model.decoder.transformer.blocks[0].mlp[0].weight) > 0) == through_decoder
+    assert (grad(model.quantizer.codebook.weight) > 0) == (codebook_grad or through_decoder)

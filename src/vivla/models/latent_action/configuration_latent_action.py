@@ -48,6 +48,13 @@ class LatentActionConfig(PretrainedConfig):
         cycle (`bool`, True): action-centric cycle consistency on; off with
             `discriminator="none"` is the Genie-style baseline.
         cycle_temperature (`float`, 1.0): tau of the cycle cross-entropy.
+        cycle_through_decoder (`bool`, True): the cycle loss trains the decoder too (it
+            renders z_s so that the encoder recovers it) [True]; False detaches the generated
+            frame, so the decoder cannot write the code into the pixels as a hidden pattern
+            (leakage the discriminator is there to stop, and a tiny one cannot).
+        cycle_codebook_grad (`bool`, True): the cycle cross-entropy moves the codebook too;
+            False keeps the codes fixed there (spreading the codebook lowers that loss
+            without the encoder learning anything).
         buffer_batches (`int`, 4): previous batches of latent actions kept in the
             buffer B [4]; 0 uses the current batch only (the ablation).
         recon_weight, vq_weight, cycle_weight, gan_weight (`float`): loss weights.
@@ -87,6 +94,8 @@ class LatentActionConfig(PretrainedConfig):
         discriminator_layers: int = 2,
         cycle: bool = True,
         cycle_temperature: float = 1.0,
+        cycle_through_decoder: bool = True,
+        cycle_codebook_grad: bool = True,
         buffer_batches: int = 4,
         recon_weight: float = 1.0,
         vq_weight: float = 1.0,
@@ -130,6 +139,8 @@ class LatentActionConfig(PretrainedConfig):
         self.discriminator_layers = discriminator_layers
         self.cycle = cycle
         self.cycle_temperature = cycle_temperature
+        self.cycle_through_decoder = cycle_through_decoder
+        self.cycle_codebook_grad = cycle_codebook_grad
         self.buffer_batches = buffer_batches
         self.recon_weight = recon_weight
         self.vq_weight = vq_weight

@@ -314,9 +314,17 @@ class LatentActionTokenizer(PreTrainedModel):
     def decode_codes(self, frame_t: torch.Tensor, indices: torch.Tensor) -> torch.Tensor:
         return self.decoder(frame_t, self.quantizer.lookup(indices))
 
-    def code_logits(self, z_e: torch.Tensor) -> torch.Tensor:
-        """Negative distances to the codebook over the temperature: (B, l_z, K)."""
-        return -self.quantizer.distances(z_e) / self.config.cycle_temperature
+    def code_logits(self, z_e: torch.Tensor, codebook_grad: bool = True) -> torch.Tensor:
+        """Negative distances to the codebook over the temperature: (B, l_z, K).
+
+        With ``codebook_grad=False`` the codes are constants here: a cross-entropy over
+        distances can otherwise fall by spreading the codebook apart, whatever the encoder does.
+        """
+        e = self.quantizer.codebook.weight
+        if not codebook_grad:
+            e = e.detach()
+        d = z_e.pow(2).sum(-1, keepdim=True) - 2 * z_e @ e.t() + e.pow(2).sum(-1)
+        return -d / self.config.cycle_temperature
 
     @torch.no_grad()
     def tokenize(self, frame_t: torch.Tensor, frame_th: torch.Tensor) -> torch.Tensor:

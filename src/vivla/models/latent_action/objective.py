@@ -102,7 +102,9 @@ def generator_step(model: LatentActionTokenizer, frame_t: torch.Tensor, frame_th
         perm = torch.randperm(frame_t.shape[0], generator=generator).to(frame_t.device)
         frame_c = frame_t[perm]                      # other samples: often another embodiment
         generated = model.decode_codes(frame_c, targets)
-        logits = model.code_logits(model.encoder(frame_c, generated))
+        seen = generated if cfg.cycle_through_decoder else generated.detach()
+        logits = model.code_logits(model.encoder(frame_c, seen),
+                                   codebook_grad=cfg.cycle_codebook_grad)
         cyc = F.cross_entropy(logits.flatten(0, 1), targets.flatten())
         loss = loss + a3c_scale * cfg.cycle_weight * cyc
         metrics["loss/cycle"] = cyc.item()
