@@ -163,6 +163,26 @@ policy:                       # ViVLA at the paper's scale (Qwen2.5-VL from a lo
     seed: 1
   seed: 0
 
+eval:                         # stage `eval_libero`: the LIBERO protocol (see DESIGN.md)
+  policy:
+    kind: vivla               # vivla | scripted (harness check, ~100% on libero_object) | random (~0%)
+    model: models/vivla       # model folder of kind vivla (vivla.policy.load_policy)
+    chunk_size: 1             # actions per call of the scripted / random policy
+  suites: [libero_spatial, libero_object, libero_goal, libero_10]
+  tasks: null                 # all 10 tasks of every suite (8 seen + 2 unseen)
+  trials_per_task: 50         # trial i starts from init_states[i] (community protocol)
+  conditions: [full, no_video, no_language]   # the paper's video / language exclusion
+  expert_embodiments: [Panda, UR5e]   # whose video is the expert video (UR5e: cross-embodiment)
+  expert_camera: agentview
+  robot: Panda                # the evaluated agent
+  max_steps: null             # null = the protocol's 220 / 280 / 300 / 520 per suite
+  workers: 8                  # simulator processes; the policy is batched across them
+  seed: 0
+  pairs: data/pairs           # its episodes.parquet lists the expert episodes
+  videos_per_task: 2          # rollout MP4s (expert beside agent) per task and condition
+  output: data/eval_libero    # one JSON record per finished trial (resume)
+  report_dir: reports/eval_libero
+
 tracking:                     # MLflow (MLFLOW_TRACKING_URI overrides tracking_uri)
   experiment: vivla-paper
   tracking_uri: sqlite:///mlruns.db

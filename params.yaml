@@ -163,6 +163,30 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     seed: 1
   seed: 0
 
+eval:                         # stage `eval_libero`: the LIBERO protocol (see DESIGN.md)
+  policy:
+    kind: vivla               # vivla | scripted (harness check, ~100% on libero_object) | random (~0%)
+    model: models/vivla       # model folder of kind vivla (vivla.policy.load_policy)
+    chunk_size: 1             # actions per call of the scripted / random policy
+  suites: [libero_spatial, libero_object, libero_goal, libero_10]
+  tasks:                      # per suite; one seen + one unseen task here (null = all 10)
+    libero_spatial: [0, 2]
+    libero_object: [0, 4]
+    libero_goal: [0, 2]
+    libero_10: [0, 1]
+  trials_per_task: 2          # trial i starts from init_states[i] (paper: 50)
+  conditions: [full]          # full | no_video | no_language (the policy gets None for it)
+  expert_embodiments: [Panda, UR5e]   # whose video is the expert video (UR5e: cross-embodiment)
+  expert_camera: agentview
+  robot: Panda                # the evaluated agent
+  max_steps: null             # null = the protocol's 220 / 280 / 300 / 520 per suite
+  workers: 2                  # simulator processes; the policy is batched across them
+  seed: 0
+  pairs: data/pairs           # its episodes.parquet lists the expert episodes
+  videos_per_task: 1          # rollout MP4s (expert beside agent) per task and condition
+  output: data/eval_libero    # one JSON record per finished trial (resume)
+  report_dir: reports/eval_libero
+
 tracking:                     # MLflow (MLFLOW_TRACKING_URI overrides tracking_uri)
   experiment: vivla
   tracking_uri: sqlite:///mlruns.db

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
 Suite = Literal["libero_spatial", "libero_object", "libero_goal", "libero_10"]
@@ -348,6 +348,79 @@ class PolicyParams(StrictModel):
     posttrain: PosttrainParams = PosttrainParams()
     eval: PolicyEvalParams = PolicyEvalParams()
     seed: int = 0
+EvalCondition = Literal["full", "no_video", "no_language"]
+
+
+class EvalPolicyParams(StrictModel):
+    """Which policy ``eval_libero`` drives through the harness."""
+
+    kind: Literal["vivla", "scripted", "random"] = Field(
+        default="vivla", description="vivla: a trained model folder (vivla.policy.load_policy); "
+        "scripted: the privileged demonstrator run inside each worker (harness check, ~100% "
+        "on libero_object); random: uniform random actions (harness check, ~0%).")
+    model: str | None = Field(
+        default="models/vivla", description="Model folder of the vivla policy (project-relative); "
+        "required for kind vivla, unused otherwise.")
+    chunk_size: PosInt = Field(
+        default=1, description="Actions per call for the scripted and random policies "
+        "(a vivla policy returns its own chunks).")
+
+
+class EvalParams(StrictModel):
+    """Stage ``eval_libero``: the LIBERO protocol, seen / unseen, conditions, expert embodiment."""
+
+    policy: EvalPolicyParams = EvalPolicyParams()
+    suites: list[Suite] = Field(default=list(SUITES), min_length=1)
+    tasks: dict[Suite, list[TaskIndex]] | None = Field(
+        default=None, description="Task indices per suite (must name every suite of `suites`); "
+        "null means all 10 tasks of every suite.")
+    trials_per_task: Annotated[int, Field(ge=1, le=50)] = Field(
+        default=50, description="Trial i starts from LIBERO's init_states[i] (community: 50).")
+    conditions: list[EvalCondition] = Field(
+        default=["full"], min_length=1, description="full; no_video / no_language: the policy "
+        "gets None for that input (the paper's video / language exclusion).")
+    expert_embodiments: list[Robot] = Field(
+        default=["Panda"], min_length=1,
+        description="Embodiments whose videos are the expert videos (UR5e: cross-embodiment).")
+    expert_camera: Camera = Field(default="agentview",
+                                  description="Camera of the expert video given to the policy.")
+    robot: Robot = Field(default="Panda", description="The agent robot that is evaluated.")
+    max_steps: PosInt | None = Field(
+        default=None, description="Override of the protocol's per-suite step limits "
+        "(220/280/300/520) for smoke runs; null = the protocol.")
+    workers: PosInt = Field(default=2, description="Worker processes, one simulator each.")
+    seed: int = 0
+    pairs: str = Field(default="data/pairs", description="Output of `pairs`: its "
+                       "episodes.parquet lists the episodes expert videos are drawn from.")
+    videos_per_task: Annotated[int, Field(ge=0)] = Field(
+        default=1, description="Rollout MP4s (expert video beside the agent) per task and "
+        "condition, from the first trials.")
+    output: str = Field(default="data/eval_libero", description="Trial records (one JSON per "
+                        "finished trial; a rerun resumes from them).")
+    report_dir: str = Field(default="reports/eval_libero",
+                            description="Markdown table, bar plot and rollout videos.")
+
+    @field_validator("conditions", "expert_embodiments", "suites")
+    @classmethod
+    def _unique(cls, v: list[str]) -> list[str]:
+        if len(set(v)) != len(v):
+            raise ValueError(f"entries must be unique, got {v}")
+        return v
+
+    @model_validator(mode="after")
+    def _tasks_and_model(self) -> EvalParams:
+        if self.tasks is not None:
+            missing = [s for s in self.suites if s not in self.tasks]
+            extra = [s for s in self.tasks if s not in self.suites]
+            if missing or extra:
+                raise ValueError(f"tasks must name exactly the suites of `suites` {self.suites}; "
+                                 f"missing: {missing}, not in suites: {extra}")
+        if self.policy.kind == "vivla" and not self.policy.model:
+            raise ValueError("policy.kind 'vivla' needs policy.model (a model folder)")
+        return self
+
+    def tasks_of(self, suite: str) -> list[int]:
+        return list(range(10)) if self.tasks is None else list(self.tasks[suite])
 
 
 class TrackingParams(StrictModel):
@@ -372,6 +445,7 @@ class Params(StrictModel):
     pairs: PairsParams = PairsParams()
     lat: LatParams = LatParams()
     policy: PolicyParams = PolicyParams()
+    eval: EvalParams = EvalParams()
     tracking: TrackingParams = TrackingParams()
 
 
