@@ -75,6 +75,12 @@ def _policy_eval(params: Params, root: Path, tracker: Any) -> dict[str, Any]:
     return run_policy_eval(params, root, tracker)
 
 
+def _eval_libero(params: Params, root: Path, tracker: Any) -> dict[str, Any]:
+    from vivla.eval.stage import run_eval_libero
+
+    return run_eval_libero(params, root, tracker)
+
+
 STAGES: dict[str, Stage] = {
     "demos": Stage("demos", "record scripted LIBERO demonstrations into an episode store",
                    "demos", _demos),
@@ -92,4 +98,6 @@ STAGES: dict[str, Stage] = {
                        "policy", _posttrain),
     "policy_eval": Stage("policy_eval", "offline one-shot check on unseen tasks (video vs none)",
                          "policy", _policy_eval, metrics="policy"),
+    "eval_libero": Stage("eval_libero", "evaluate a policy on LIBERO (seen / unseen tasks, "
+                         "conditions, expert embodiment)", "eval", _eval_libero),
 }

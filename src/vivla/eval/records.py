@@ -1,0 +1,106 @@
+"""Trial records: one JSON file per finished trial, written atomically as it finishes.
+
+A rerun reads the records that exist and runs only the missing trials, so an
+interrupted evaluation resumes where it stopped and gives the same table. The
+records are reused only when the fingerprint (params, policy, expert table,
+protocol code) is the one they were made with; otherwise they are discarded.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from vivla.atomic import write_json_atomic, write_text_atomic
+from vivla.eval.protocol import Trial
+from vivla.eval.runner import TrialResult
+
+STATUSES = ("success", "failure", "error", "skipped")
+
+
+@dataclass
+class TrialRecord:
+    key: str
+    suite: str
+    task_index: int
+    split: str
+    trial: int
+    init_state_index: int
+    condition: str
+    expert_embodiment: str
+    expert_store: str
+    expert_episode: int
+    expert_init_state_index: int
+    seed: int
+    max_steps: int
+    status: str
+    steps: int
+    reason: str = ""
+    seconds: float = 0.0
+    instruction: str = ""
+    final_state: list[float] = field(default_factory=list)
+    video: str = ""
+
+    @property
+    def success(self) -> bool:
+        return self.status == "success"
+
+    @property
+    def ran(self) -> bool:
+        return self.status != "skipped"
+
+    @classmethod
+    def of(cls, trial: Trial, status: str, steps: int = 0, reason: str = "",
+           seconds: float = 0.0, instruction: str = "", final_state: list[float] | None = None,
+           video: str = "") -> TrialRecord:
+        if status not in STATUSES:
+            raise ValueError(f"status must be one of {STATUSES}, got {status!r}")
+        e = trial.expert
+        return cls(trial.key, trial.suite, trial.task_index, trial.split, trial.trial,
+                   trial.init_state_index, trial.condition, trial.expert_embodiment,
+                   e.store if e else "", e.episode_index if e else -1,
+                   e.init_state_index if e else -1, trial.seed, trial.max_steps, status, steps,
+                   reason, seconds, instruction, list(final_state or []), video)
+
+    @classmethod
+    def of_result(cls, r: TrialResult, video: str = "") -> TrialRecord:
+        return cls.of(r.trial, r.status, r.steps, r.reason, r.seconds, r.instruction,
+                      r.final_state, video)
+
+    def outcome(self) -> dict[str, Any]:
+        """Everything but the timing: what must be equal between a resumed and a full run."""
+        d = asdict(self)
+        d.pop("seconds")
+        return d
+
+
+class TrialRecords:
+    """The folder of trial records (``eval.output``), tied to one fingerprint."""
+
+    def __init__(self, root: str | Path, fingerprint: str):
+        self.root = Path(root)
+        self.dir = self.root / "trials"
+        stamp = self.root / "fingerprint"
+        if stamp.exists() and stamp.read_text().strip() != fingerprint:
+            shutil.rmtree(self.dir, ignore_errors=True)  # made by other params / policy / code
+        self.dir.mkdir(parents=True, exist_ok=True)
+        write_text_atomic(stamp, fingerprint + "\n")
+
+    def path(self, key: str) -> Path:
+        return self.dir / f"{key}.json"
+
+    def load(self) -> dict[str, TrialRecord]:
+        out = {}
+        for f in sorted(self.dir.glob("*.json")):
+            try:
+                out[f.stem] = TrialRecord(**json.loads(f.read_text()))
+            except (json.JSONDecodeError, TypeError) as err:
+                raise ValueError(f"{f}: not a trial record ({err}); delete it to rerun the "
+                                 "trial") from None
+        return out
+
+    def add(self, rec: TrialRecord) -> None:
+        write_json_atomic(self.path(rec.key), asdict(rec))

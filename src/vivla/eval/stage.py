@@ -1,0 +1,175 @@
+"""Stage ``eval_libero``: a policy on LIBERO, seen / unseen tasks, conditions, expert embodiment.
+
+Plans the trials (``protocol``), runs the missing ones with the batched runner,
+appends one record per finished trial, and writes the summary metrics, the
+Markdown table in the paper's layout, a bar plot and rollout videos.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections import OrderedDict
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from vivla.atomic import write_text_atomic
+from vivla.config import EvalPolicyParams, Params, params_hash
+from vivla.data import schema
+from vivla.data.pairs import EPISODES_FILE
+from vivla.data.split import TaskSplit
+from vivla.data.store import EpisodeStore, StoreError
+from vivla.eval import report
+from vivla.eval.policies import make_policy, policy_fingerprint
+from vivla.eval.protocol import Trial, load_expert_table, max_steps_for, plan_trials
+from vivla.eval.records import TrialRecord, TrialRecords
+from vivla.eval.runner import TrialResult, TrialRunner
+from vivla.sim.env import SUITE_MAX_STEPS, EnvSpec
+
+PolicyFactory = Callable[[EvalPolicyParams, Path, int], Any]
+
+
+class EvalError(RuntimeError):
+    """The evaluation cannot run as configured."""
+
+
+class ExpertVideos:
+    """Expert videos read from their stores (a few kept decoded: trials of a task reuse them)."""
+
+    def __init__(self, root: Path, camera: str, keep: int = 8):
+        self.root = root
+        self.key = schema.CAMERA_FEATURES[camera]
+        self._stores: dict[str, EpisodeStore] = {}
+        self._videos: OrderedDict[tuple[str, int], np.ndarray] = OrderedDict()
+        self._keep = keep
+
+    def __call__(self, trial: Trial) -> np.ndarray | None:
+        e = trial.expert
+        if e is None:
+            return None
+        k = (e.store, e.episode_index)
+        if k not in self._videos:
+            store = self._stores.get(e.store)
+            if store is None:
+                store = self._stores[e.store] = EpisodeStore(self.root / e.store)
+            if self.key not in store.features:
+                raise StoreError(f"{store.root}: no feature '{self.key}' for the expert video "
+                                 f"(eval.expert_camera); features: {', '.join(store.features)}")
+            self._videos[k] = store.read_frames(e.episode_index, self.key)
+            while len(self._videos) > self._keep:
+                self._videos.popitem(last=False)
+        self._videos.move_to_end(k)
+        return self._videos[k]
+
+
+def code_fingerprint() -> str:
+    """Hash of the code that decides a trial's outcome (simulator and the eval protocol)."""
+    import vivla.sim
+
+    here = Path(__file__).parent
+    files = sorted(Path(vivla.sim.__file__).parent.glob("*.py")) + [
+        here / "protocol.py", here / "runner.py", here / "policies.py"]
+    digest = hashlib.sha256()
+    for f in files:
+        digest.update(f.name.encode() + b"\0" + f.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def eval_fingerprint(params: Params, root: Path, experts_file: Path) -> str:
+    ev = params.eval.model_dump(mode="json")
+    for k in ("workers", "report_dir"):  # change how, not what, is evaluated
+        ev.pop(k)
+    return params_hash({"eval": ev, "sim": params.sim.model_dump(mode="json"),
+                        "split": params.split.model_dump(mode="json"),
+                        "policy": policy_fingerprint(params.eval.policy, root),
+                        "experts": hashlib.sha256(experts_file.read_bytes()).hexdigest()[:16],
+                        "code": code_fingerprint()})
+
+
+def run_eval_libero(params: Params, root: Path, tracker=None,
+                    policy_factory: PolicyFactory | None = None) -> dict[str, Any]:
+    """The ``eval_libero`` stage: returns its metrics (written by the caller)."""
+    ev = params.eval
+    root = Path(root)
+    experts_file = root / ev.pairs / EPISODES_FILE
+    plan = plan_trials(ev, params.split, load_expert_table(experts_file))
+    if not plan.trials:
+        raise EvalError("eval: no trials planned (check eval.suites / eval.tasks)")
+    records = TrialRecords(root / ev.output, eval_fingerprint(params, root, experts_file))
+    done = {k: r for k, r in records.load().items() if k in {t.key for t in plan.trials}}
+    for t in plan.skipped:
+        if t.key not in done:
+            done[t.key] = TrialRecord.of(t, "skipped", reason=t.skip_reason)
+            records.add(done[t.key])
+    todo = [t for t in plan.runnable if t.key not in done]
+    resumed = len(plan.runnable) - len(todo)
+
+    report_dir = root / ev.report_dir
+    camera = "agentview" if "agentview" in params.sim.cameras else params.sim.cameras[0]
+    videos = ExpertVideos(root, ev.expert_camera)
+    bar = tqdm(total=len(plan.runnable), initial=resumed, desc="eval_libero (trials)",
+               unit="trial")
+
+    def on_result(r: TrialResult) -> None:
+        video = ""
+        if r.frames is not None:  # written before the record: the record is the commit point
+            path = report.write_mp4(report_dir / "videos" / f"{r.trial.key}.mp4",
+                                    report.side_by_side(videos(r.trial), r.frames),
+                                    fps=params.sim.control_freq)
+            video = str(path.relative_to(root))
+        rec = TrialRecord.of_result(r, video)
+        records.add(rec)
+        done[rec.key] = rec
+        bar.set_postfix_str(f"{rec.key}: {rec.status}")
+        bar.update()
+        if tracker is not None:
+            ran = [d for d in done.values() if d.ran]
+            tracker.log_metrics({"trials_done": len(ran), "success_rate_so_far":
+                                 sum(d.success for d in ran) / max(len(ran), 1)}, step=len(ran))
+
+    stats = None
+    if todo:
+        factory = policy_factory or make_policy
+        policy = factory(ev.policy, root, ev.seed)
+        runner = TrialRunner(policy, lambda t: EnvSpec.from_params(params.sim, t.suite,
+                                                                   t.task_index, ev.robot),
+                             ev.workers, params.sim.settle_steps, videos, camera)
+        stats = runner.run(todo, on_result)
+    bar.close()
+
+    summary = report.summarize(done[t.key] for t in plan.trials)
+    label = ev.policy.kind if ev.policy.kind != "vivla" else f"ViVLA ({ev.policy.model})"
+    notes = [f"policy: {label}; agent robot {ev.robot}; {ev.trials_per_task} trial(s) per task, "
+             f"trial i from init_states[i]; {params.sim.settle_steps} settle steps; max steps "
+             + ", ".join(f"{s} {max_steps_for(s, ev.max_steps)}" for s in ev.suites),
+             "unseen tasks: " + ", ".join(f"{s} {v}" for s, v in sorted(params.split.unseen.items())),
+             f"skipped (no admissible expert video): {summary['skipped']} trial(s)"]
+    table = write_text_atomic(report_dir / "table.md",
+                              report.markdown_table(summary, ev.suites, label, notes))
+    plot = report.bar_plot(summary, ev.suites, report_dir / "success.png",
+                           f"LIBERO success, {label}")
+    if tracker is not None:
+        tracker.log_artifact(table)
+        tracker.log_artifact(plot)
+        for video in sorted(r.video for r in done.values() if r.video):
+            tracker.log_artifact(root / video, artifact_path="videos")
+    return {
+        **summary,
+        "policy": ev.policy.model_dump(mode="json"),
+        "protocol": {"trials_per_task": ev.trials_per_task,
+                     "settle_steps": params.sim.settle_steps,
+                     "max_steps": {s: max_steps_for(s, ev.max_steps) for s in ev.suites},
+                     "suite_max_steps": dict(SUITE_MAX_STEPS), "robot": ev.robot,
+                     "conditions": ev.conditions, "expert_embodiments": ev.expert_embodiments},
+        "split": TaskSplit(params.split).record(),
+        "trials_resumed": resumed,
+        "trials_this_run": len(todo),
+        "throughput": stats.as_dict() if stats is not None else {},
+        "table": str(table.relative_to(root)),
+        "plot": str(plot.relative_to(root)),
+        "videos": sorted(str(r.video) for r in done.values() if r.video),
+        "wall_seconds": stats.wall_seconds if stats is not None else 0.0,
+    }
