@@ -181,6 +181,7 @@ eval:                         # stage `eval_libero`: the LIBERO protocol (see DE
   robot: Panda                # the evaluated agent
   max_steps: null             # null = the protocol's 220 / 280 / 300 / 520 per suite
   workers: 2                  # simulator processes; the policy is batched across them
+  hard_reset: true            # rebuild the model per trial: outcomes independent of worker history
   seed: 0
   pairs: data/pairs           # its episodes.parquet lists the expert episodes
   videos_per_task: 1          # rollout MP4s (expert beside agent) per task and condition

@@ -389,6 +389,11 @@ class EvalParams(StrictModel):
         default=None, description="Override of the protocol's per-suite step limits "
         "(220/280/300/520) for smoke runs; null = the protocol.")
     workers: PosInt = Field(default=2, description="Worker processes, one simulator each.")
+    hard_reset: bool = Field(
+        default=True, description="Rebuild the MuJoCo model at every trial's reset (LIBERO's "
+        "default; overrides sim.hard_reset here). Without it a trial's physics depends on the "
+        "episodes the worker ran before (~1e-6 after 30 steps, measured), so resume and the "
+        "worker count would not give bit-identical trials.")
     seed: int = 0
     pairs: str = Field(default="data/pairs", description="Output of `pairs`: its "
                        "episodes.parquet lists the episodes expert videos are drawn from.")

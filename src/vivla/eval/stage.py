@@ -99,7 +99,10 @@ def run_eval_libero(params: Params, root: Path, tracker=None,
     if not plan.trials:
         raise EvalError("eval: no trials planned (check eval.suites / eval.tasks)")
     records = TrialRecords(root / ev.output, eval_fingerprint(params, root, experts_file))
-    done = {k: r for k, r in records.load().items() if k in {t.key for t in plan.trials}}
+    planned = {t.key for t in plan.trials}
+    # A record whose rollout video went missing (e.g. its folder was cleaned) is run again.
+    done = {k: r for k, r in records.load().items()
+            if k in planned and (not r.video or (root / r.video).exists())}
     for t in plan.skipped:
         if t.key not in done:
             done[t.key] = TrialRecord.of(t, "skipped", reason=t.skip_reason)
@@ -134,8 +137,9 @@ def run_eval_libero(params: Params, root: Path, tracker=None,
     if todo:
         factory = policy_factory or make_policy
         policy = factory(ev.policy, root, ev.seed)
-        runner = TrialRunner(policy, lambda t: EnvSpec.from_params(params.sim, t.suite,
-                                                                   t.task_index, ev.robot),
+        sim = params.sim.model_copy(update={"hard_reset": ev.hard_reset})
+        runner = TrialRunner(policy, lambda t: EnvSpec.from_params(sim, t.suite, t.task_index,
+                                                                   ev.robot),
                              ev.workers, params.sim.settle_steps, videos, camera)
         stats = runner.run(todo, on_result)
     bar.close()
