@@ -21,6 +21,7 @@ outcome, and the records written so far let the rerun resume.
 from __future__ import annotations
 
 import multiprocessing as mp
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -68,6 +69,7 @@ class RunStats:
     env_steps: int = 0
     wall_seconds: float = 0.0
     policy_seconds: float = 0.0
+    stepping_seconds: float = 0.0  # wall time with steps in flight (no env builds / resets only)
     policy_calls: int = 0
     batched_slots: int = 0
     env_builds: int = 0
@@ -75,6 +77,9 @@ class RunStats:
     def as_dict(self) -> dict[str, float]:
         return {"env_steps": self.env_steps, "wall_seconds": self.wall_seconds,
                 "env_steps_per_second": self.env_steps / max(self.wall_seconds, 1e-9),
+                "stepping_seconds": self.stepping_seconds,
+                "stepping_env_steps_per_second":
+                    self.env_steps / max(self.stepping_seconds, 1e-9),
                 "policy_seconds": self.policy_seconds,
                 "policy_share": self.policy_seconds / max(self.wall_seconds, 1e-9),
                 "policy_calls": self.policy_calls,
@@ -88,6 +93,8 @@ class RunStats:
 
 def _worker_main(conn, in_worker: InWorkerPolicy | None) -> None:
     from vivla.sim.env import LiberoEnv
+
+    sys.stdout = sys.stderr  # LIBERO prints while building; the parent's stdout is for results
 
     env = controller = obs = None
     try:
@@ -237,10 +244,16 @@ class TrialRunner:
                     if i not in slots and len(queue):
                         self._start(i, w, queue.next_for(w.spec and (w.spec.suite,
                                                                      w.spec.task_index)), slots)
+                t0 = time.perf_counter()
+                stepping = any(s.pending == "step" for s in slots.values())
                 self._collect(workers, slots, stats, on_result)
+                if stepping:
+                    stats.stepping_seconds += time.perf_counter() - t0
                 ready = {i: s for i, s in slots.items() if not s.pending}
                 if ready and not any(s.pending == "step" for s in slots.values()):
+                    t0 = time.perf_counter()
                     self._act(workers, ready, stats)
+                    stats.stepping_seconds += time.perf_counter() - t0
         finally:
             for w in workers:
                 w.close()
