@@ -1,0 +1,126 @@
+"""The eval_libero harness in the real simulator: harness checks, resume, simulator errors."""
+
+import json
+import multiprocessing as mp
+
+import imageio.v3 as iio
+import pytest
+import yaml
+
+from tests.eval.conftest import eval_params
+from vivla.cli import run_stage
+from vivla.eval.policies import RandomPolicy
+from vivla.eval.protocol import Trial
+from vivla.eval.runner import TrialRunner
+from vivla.eval.stage import run_eval_libero
+from vivla.sim.env import EnvSpec
+
+pytestmark = pytest.mark.sim
+
+
+def test_scripted_demonstrator_through_the_harness_solves_libero_object(expert_project):
+    """Harness check: the privileged demonstrator keeps its ~100% on libero_object task 0."""
+    params = {"sim": {"cameras": ["agentview"], "image_size": 32},
+              "eval": {"policy": {"kind": "scripted"}, "suites": ["libero_object"],
+                       "tasks": {"libero_object": [0]}, "trials_per_task": 2, "workers": 2,
+                       "expert_embodiments": ["Panda", "UR5e"], "videos_per_task": 1},
+              "tracking": {"tracking_uri": "sqlite:///mlruns.db"}}
+    path = expert_project / "params.yaml"
+    path.write_text(yaml.safe_dump(params))
+    metrics = run_stage("eval_libero", str(path), [], expert_project)
+    # Panda experts exist from init states 0 and 1; the UR5e one only from 0: its trial 0 is skipped.
+    run = metrics["results"]["libero_object"]["seen"]["full"]
+    assert run["Panda"]["success_rate"] == 1.0 and run["Panda"]["trials"] == 2
+    assert run["UR5e"]["success_rate"] == 1.0 and run["UR5e"]["trials"] == 1
+    assert run["UR5e"]["skipped"] == 1 and metrics["skipped"] == 1 and metrics["errors"] == 0
+    records = {p.stem: json.loads(p.read_text())
+               for p in (expert_project / "data/eval_libero/trials").glob("*.json")}
+    assert len(records) == 4
+    for rec in records.values():
+        if rec["status"] != "skipped":
+            assert 0 < rec["steps"] < 280
+            assert rec["expert_init_state_index"] != rec["init_state_index"]
+    on_disk = json.loads((expert_project / "metrics/eval_libero.json").read_text())
+    assert on_disk["success_rate"] == 1.0 and on_disk["throughput"]["env_steps"] > 0
+    assert "| scripted | full | Panda | 1.00 (2/2) | – |" in (
+        expert_project / "reports/eval_libero/table.md").read_text()
+    assert (expert_project / "reports/eval_libero/success.png").stat().st_size > 0
+    videos = metrics["videos"]
+    assert len(videos) == 2  # one per run (Panda, UR5e) of the task
+    frames = iio.imread(expert_project / videos[0], plugin="pyav")
+    rec = records[videos[0].rsplit("/", 1)[1][:-4]]
+    assert frames.shape[1:] == (32, 64, 3)  # expert (resized) beside the agent
+    assert len(frames) >= rec["steps"] + 1
+    assert any((expert_project / "mlartifacts").rglob("table.md"))
+
+
+class InterruptingPolicy(RandomPolicy):
+    """Stops the evaluation (like Ctrl-C) when the ``stop_at``-th episode starts."""
+
+    def __init__(self, stop_at: int, **kw):
+        super().__init__(**kw)
+        self.stop_at, self.episodes = stop_at, 0
+
+    def reset(self, slot, expert_video, instruction):
+        self.episodes += 1
+        if self.episodes == self.stop_at:
+            raise KeyboardInterrupt("interrupted by the test")
+        super().reset(slot, expert_video, instruction)
+
+
+STABLE = ("results", "averages", "tasks", "success_rate", "trials", "trials_run", "successes",
+          "errors", "skipped", "failures", "videos")
+
+
+def test_interrupted_evaluation_resumes_and_gives_the_same_table(tmp_path):
+    from tests.eval.conftest import make_expert_project
+
+    experts = [{"robot": "Panda", "init": 9}, {"robot": "Panda", "init": 8}]
+    params = eval_params(trials_per_task=3, max_steps=30, videos_per_task=1)
+    full_root = make_expert_project(tmp_path / "full", experts)
+    # One worker here, two below: the outcome must not depend on the scheduling either.
+    full = run_eval_libero(params.model_copy(update={"eval": params.eval.model_copy(
+        update={"workers": 1})}), full_root)
+    # A random policy solves nothing (30 steps here; about zero at any horizon).
+    assert full["success_rate"] == 0.0 and full["trials_run"] == 3
+    assert {f["reason"] for f in full["failures"]} == {"no success within 30 steps"}
+
+    root = make_expert_project(tmp_path / "resumed", experts)
+    with pytest.raises(KeyboardInterrupt):
+        run_eval_libero(params, root, policy_factory=lambda p, r, s: InterruptingPolicy(
+            stop_at=3, chunk_size=p.chunk_size, seed=s))
+    assert not mp.active_children()  # no worker left behind
+    done = sorted(p.stem for p in (root / "data/eval_libero/trials").glob("*.json"))
+    assert 1 <= len(done) < 3
+    resumed = run_eval_libero(params, root)
+    assert resumed["trials_resumed"] == len(done) and resumed["trials_this_run"] == 3 - len(done)
+    assert {k: resumed[k] for k in STABLE} == {k: full[k] for k in STABLE}
+    for name in ("full", "resumed"):
+        assert (tmp_path / name / "reports/eval_libero/videos").exists()
+
+    def outcomes(r):
+        return sorted((json.loads(p.read_text()) | {"seconds": 0}
+                       for p in (r / "data/eval_libero/trials").glob("*.json")),
+                      key=lambda d: d["key"])
+
+    # Same trials, same steps, same final robot state: the resumed trials are the same episodes.
+    assert outcomes(root) == outcomes(full_root)
+    assert (root / "reports/eval_libero/table.md").read_text() == (
+        full_root / "reports/eval_libero/table.md").read_text()
+
+
+def test_a_simulator_error_fails_one_trial_and_the_run_goes_on():
+    def trial(i):
+        return Trial("libero_object", 0, "seen", i, "no_video", "none", seed=i, max_steps=5)
+
+    results = []
+    runner = TrialRunner(RandomPolicy(), lambda t: EnvSpec("libero_object", 0,
+                                                           cameras=("agentview",), image_size=32),
+                         workers=1, settle_steps=2, expert_video=lambda t: None)
+    # init_states has 50 entries: trial 99 fails in the worker's reset; trial 1 then runs
+    # in a rebuilt environment.
+    stats = runner.run([trial(99), trial(1)], results.append)
+    assert [r.trial.trial for r in results] == [99, 1]
+    assert results[0].status == "error" and "IndexError" in results[0].reason
+    assert results[1].status == "failure" and results[1].steps == 5
+    assert stats.env_steps == 5 and stats.policy_calls == 5

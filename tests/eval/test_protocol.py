@@ -1,0 +1,124 @@
+import numpy as np
+import pandas as pd
+import pytest
+
+from vivla.config import EvalParams, ParamsError, SplitParams, parse_params
+from vivla.eval.protocol import (
+    NO_EXPERT,
+    PolicyOutputError,
+    choose_expert,
+    max_steps_for,
+    plan_trials,
+    policy_inputs,
+    process_action_chunk,
+)
+from vivla.eval.runner import TaskQueue
+
+
+def _table(rows):
+    return pd.DataFrame([{"store": "data/demos", "episode_index": i, "embodiment": emb,
+                          "suite": suite, "suite_task_index": task, "init_state_index": init}
+                         for i, (emb, suite, task, init) in enumerate(rows)])
+
+
+EXPERTS = _table([("Panda", "libero_object", 4, 0), ("Panda", "libero_object", 4, 1),
+                  ("Panda", "libero_object", 4, 2), ("UR5e", "libero_object", 4, 0),
+                  ("Panda", "libero_object", 3, 5), ("Panda", "libero_goal", 4, 7)])
+
+
+def _ev(**kw):
+    base = {"policy": {"kind": "random"}, "suites": ["libero_object"],
+            "tasks": {"libero_object": [4]}, "trials_per_task": 3}
+    return EvalParams.model_validate({**base, **kw})
+
+
+def test_step_limits_are_the_community_table_unless_overridden():
+    assert [max_steps_for(s) for s in ("libero_spatial", "libero_object", "libero_goal",
+                                       "libero_10")] == [220, 280, 300, 520]
+    assert max_steps_for("libero_10", 15) == 15
+
+
+def test_experts_come_from_the_same_task_and_embodiment_never_the_trials_init_state():
+    for init in range(3):
+        for seed in range(20):
+            e = choose_expert(EXPERTS, "libero_object", 4, "Panda", init,
+                              np.random.default_rng(seed))
+            assert e.init_state_index != init and e.embodiment == "Panda"
+            assert e.episode_index in (0, 1, 2)  # not task 3's nor libero_goal's episode
+    assert choose_expert(EXPERTS, "libero_object", 4, "UR5e", 0, np.random.default_rng(0)) is None
+
+
+def test_plan_covers_conditions_and_embodiments_and_labels_the_split():
+    plan = plan_trials(_ev(conditions=["full", "no_video", "no_language"],
+                           expert_embodiments=["Panda", "UR5e"]),
+                       SplitParams(unseen={"libero_object": [4]}), EXPERTS)
+    runs = sorted({(t.condition, t.expert_embodiment) for t in plan.trials})
+    assert runs == [("full", "Panda"), ("full", "UR5e"), ("no_language", "Panda"),
+                    ("no_language", "UR5e"), ("no_video", NO_EXPERT)]
+    assert len(plan.trials) == 5 * 3 and len({t.key for t in plan.trials}) == 15
+    assert {t.split for t in plan.trials} == {"unseen"}
+    assert [t.init_state_index for t in plan.trials[:3]] == [0, 1, 2]
+    assert all(t.max_steps == 280 for t in plan.trials)
+    # No video: no expert needed. UR5e has only an init-0 episode: trial 0 is skipped, 1-2 run.
+    assert all(t.expert is None and not t.skip_reason for t in plan.trials
+               if t.condition == "no_video")
+    ur5e = [t for t in plan.trials if t.expert_embodiment == "UR5e" and t.condition == "full"]
+    assert ["UR5e" in t.skip_reason for t in ur5e] == [True, False, False]
+    assert "init state other than 0" in ur5e[0].skip_reason
+    # The same trial sees the same expert video and seed under every condition.
+    by = {(t.condition, t.expert_embodiment, t.trial): t for t in plan.trials}
+    for i in range(3):
+        assert by["full", "Panda", i].expert == by["no_language", "Panda", i].expert
+        assert by["full", "Panda", i].seed == by["no_video", NO_EXPERT, i].seed
+
+
+def test_plan_is_deterministic_and_videos_go_to_the_first_runnable_trials():
+    ev = _ev(expert_embodiments=["UR5e"], videos_per_task=1)
+    a, b = (plan_trials(ev, SplitParams(), EXPERTS) for _ in range(2))
+    assert a.trials == b.trials
+    assert [t.record_video for t in a.trials] == [False, True, False]  # trial 0 is skipped
+
+
+def test_conditions_hide_one_input():
+    video = np.zeros((2, 4, 4, 3), np.uint8)
+    assert policy_inputs("full", video, "go")[0] is video
+    assert policy_inputs("no_video", video, "go") == (None, "go")
+    v, text = policy_inputs("no_language", video, "go")
+    assert v is video and text is None
+
+
+def test_action_chunks_are_checked_and_clipped():
+    out = process_action_chunk(np.full(7, 3.0), slot=0)
+    assert out.shape == (1, 7) and out.max() == 1.0
+    with pytest.raises(PolicyOutputError, match=r"slot 2: .*\(n, 7\).*\(4, 6\)"):
+        process_action_chunk(np.zeros((4, 6)), slot=2)
+    with pytest.raises(PolicyOutputError, match="non-finite"):
+        process_action_chunk(np.full((2, 7), np.nan), slot=1)
+
+
+def test_eval_params_are_validated():
+    with pytest.raises(ParamsError, match="missing: \\['libero_goal'\\]"):
+        parse_params({"eval": {"policy": {"kind": "random"}, "suites": ["libero_object", "libero_goal"],
+                               "tasks": {"libero_object": [0]}}})
+    with pytest.raises(ParamsError, match="needs policy.model"):
+        parse_params({"eval": {"policy": {"kind": "vivla", "model": None}}})
+    with pytest.raises(ParamsError, match="unique"):
+        parse_params({"eval": {"conditions": ["full", "full"]}})
+    with pytest.raises(ParamsError, match="trials_per_task"):
+        parse_params({"eval": {"trials_per_task": 51}})
+    with pytest.raises(ParamsError, match="unknown key 'eval.trails_per_task'"):
+        parse_params({"eval": {"trails_per_task": 2}})
+
+
+def test_task_queue_keeps_a_worker_on_its_task():
+    plan = plan_trials(_ev(tasks={"libero_object": [3, 4]}, trials_per_task=3), SplitParams(),
+                       EXPERTS)
+    q = TaskQueue(plan.runnable)
+    first = q.next_for(None)
+    second = q.next_for(None)  # the other worker takes the other task (more trials left)
+    assert first.task != second.task
+    assert q.next_for(first.task).task == first.task
+    assert q.next_for(first.task).task == first.task
+    # first's task is done: the worker joins the task with trials left
+    assert q.next_for(first.task).task == second.task
+    assert len(q) == 1
