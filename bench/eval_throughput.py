@@ -55,11 +55,14 @@ def main() -> None:
     ap.add_argument("--chunk", type=int, default=1, help="actions per policy call")
     ap.add_argument("--image-size", type=int, default=128)
     ap.add_argument("--cameras", nargs="+", default=["agentview", "robot0_eye_in_hand"])
+    ap.add_argument("--no-hard-reset", action="store_true",
+                    help="keep the model across resets (eval default: rebuild it per trial)")
     ap.add_argument("--policy", default="random", choices=["random", "scripted", "vivla"])
     ap.add_argument("--model", default=None, help="model folder for --policy vivla")
     ap.add_argument("--out", default=None, help="also write the results as JSON here")
     args = ap.parse_args()
-    sim = SimParams(cameras=args.cameras, image_size=args.image_size)
+    sim = SimParams(cameras=args.cameras, image_size=args.image_size,
+                    hard_reset=not args.no_hard_reset)
     runs = []
     for r in range(args.repeats):
         for w in (1, 2):
@@ -76,7 +79,7 @@ def main() -> None:
         "cpu_count": os.cpu_count(), "load_average_at_end": os.getloadavg(),
         "config": {"steps": args.steps, "trials_per_task": args.trials, "tasks": args.tasks,
                    "chunk": args.chunk, "image_size": args.image_size, "cameras": args.cameras,
-                   "policy": args.policy},
+                   "policy": args.policy, "hard_reset": not args.no_hard_reset},
         "steps_per_second": {w: med(w, "stepping_env_steps_per_second") for w in (1, 2)},
         "end_to_end_steps_per_second": {w: med(w, "env_steps_per_second") for w in (1, 2)},
         "policy_share": {w: med(w, "policy_share") for w in (1, 2)},

@@ -124,3 +124,35 @@ def test_a_simulator_error_fails_one_trial_and_the_run_goes_on():
     assert results[0].status == "error" and "IndexError" in results[0].reason
     assert results[1].status == "failure" and results[1].steps == 5
     assert stats.env_steps == 5 and stats.policy_calls == 5
+
+
+class DyingController:
+    """In-worker policy whose worker process dies (like a simulator segfault) in trial seed 7."""
+
+    chunk_size = 1
+
+    def controller(self, env, seed):
+        import os
+
+        import numpy as np
+
+        def act(obs):
+            if seed == 7:
+                os._exit(3)
+            return np.zeros(7, np.float32)
+
+        return act
+
+
+def test_a_dead_worker_fails_its_trial_and_is_replaced():
+    results = []
+    runner = TrialRunner(DyingController(), lambda t: EnvSpec("libero_object", 0,
+                                                              cameras=("agentview",),
+                                                              image_size=32),
+                         workers=1, settle_steps=0, expert_video=lambda t: None)
+    runner.run([Trial("libero_object", 0, "seen", i, "no_video", "none", seed=s, max_steps=3)
+                for i, s in ((0, 7), (1, 1))], results.append)
+    assert results[0].status == "error"
+    assert "worker process died (exit code 3) during step" in results[0].reason
+    assert results[1].status == "failure" and results[1].steps == 3
+    assert not mp.active_children()

@@ -289,6 +289,7 @@ class TrialRunner:
         try:
             status, value = w.conn.recv()
         except (EOFError, OSError):
+            w.proc.join(timeout=5.0)  # reap it, so its exit code is known
             code = w.proc.exitcode
             w.close(timeout=1.0)
             workers[i] = _Worker(mp.get_context("spawn"), self.in_worker)
