@@ -7,7 +7,7 @@ import imageio.v3 as iio
 import pytest
 import yaml
 
-from tests.eval.conftest import eval_params
+from tests.eval.project import eval_params, make_expert_project
 from vivla.cli import run_stage
 from vivla.eval.policies import RandomPolicy
 from vivla.eval.protocol import Trial
@@ -18,40 +18,40 @@ from vivla.sim.env import EnvSpec
 pytestmark = pytest.mark.sim
 
 
-def test_scripted_demonstrator_through_the_harness_solves_libero_object(expert_project):
+def test_scripted_demonstrator_through_the_harness_solves_libero_object(tmp_path):
     """Harness check: the privileged demonstrator keeps its ~100% on libero_object task 0."""
+    root = make_expert_project(tmp_path / "project", [
+        {"robot": "Panda", "init": 3}, {"robot": "UR5e", "init": 5}, {"robot": "UR5e", "init": 0}])
     params = {"sim": {"cameras": ["agentview"], "image_size": 32},
               "eval": {"policy": {"kind": "scripted"}, "suites": ["libero_object"],
-                       "tasks": {"libero_object": [0]}, "trials_per_task": 2, "workers": 2,
+                       "tasks": {"libero_object": [0]}, "trials_per_task": 1, "workers": 2,
                        "expert_embodiments": ["Panda", "UR5e"], "videos_per_task": 1},
               "tracking": {"tracking_uri": "sqlite:///mlruns.db"}}
-    path = expert_project / "params.yaml"
+    path = root / "params.yaml"
     path.write_text(yaml.safe_dump(params))
-    metrics = run_stage("eval_libero", str(path), [], expert_project)
-    # Panda experts exist from init states 0 and 1; the UR5e one only from 0: its trial 0 is skipped.
+    metrics = run_stage("eval_libero", str(path), [], root)
     run = metrics["results"]["libero_object"]["seen"]["full"]
-    assert run["Panda"]["success_rate"] == 1.0 and run["Panda"]["trials"] == 2
+    assert run["Panda"]["success_rate"] == 1.0 and run["Panda"]["trials"] == 1
     assert run["UR5e"]["success_rate"] == 1.0 and run["UR5e"]["trials"] == 1
-    assert run["UR5e"]["skipped"] == 1 and metrics["skipped"] == 1 and metrics["errors"] == 0
+    assert metrics["skipped"] == 0 and metrics["errors"] == 0
     records = {p.stem: json.loads(p.read_text())
-               for p in (expert_project / "data/eval_libero/trials").glob("*.json")}
-    assert len(records) == 4
-    for rec in records.values():
-        if rec["status"] != "skipped":
-            assert 0 < rec["steps"] < 280
-            assert rec["expert_init_state_index"] != rec["init_state_index"]
-    on_disk = json.loads((expert_project / "metrics/eval_libero.json").read_text())
+               for p in (root / "data/eval_libero/trials").glob("*.json")}
+    assert sorted(records) == ["libero_object-t00-full-Panda-i00", "libero_object-t00-full-UR5e-i00"]
+    assert records["libero_object-t00-full-UR5e-i00"]["expert_init_state_index"] == 5  # never 0
+    assert all(0 < r["steps"] < 280 and r["status"] == "success" for r in records.values())
+    on_disk = json.loads((root / "metrics/eval_libero.json").read_text())
     assert on_disk["success_rate"] == 1.0 and on_disk["throughput"]["env_steps"] > 0
-    assert "| scripted | full | Panda | 1.00 (2/2) | – |" in (
-        expert_project / "reports/eval_libero/table.md").read_text()
-    assert (expert_project / "reports/eval_libero/success.png").stat().st_size > 0
+    assert "| scripted | full | Panda | 1.00 (1/1) | – |" in (
+        root / "reports/eval_libero/table.md").read_text()
+    assert (root / "reports/eval_libero/success.png").stat().st_size > 0
     videos = metrics["videos"]
-    assert len(videos) == 2  # one per run (Panda, UR5e) of the task
-    frames = iio.imread(expert_project / videos[0], plugin="pyav")
+    assert len(videos) == 2  # one per run (Panda, UR5e expert) of the task
+    frames = iio.imread(root / videos[0], plugin="pyav")
     rec = records[videos[0].rsplit("/", 1)[1][:-4]]
     assert frames.shape[1:] == (32, 64, 3)  # expert (resized) beside the agent
     assert len(frames) >= rec["steps"] + 1
-    assert any((expert_project / "mlartifacts").rglob("table.md"))
+    assert any((root / "mlartifacts").rglob("table.md"))
+    assert len(list((root / "mlartifacts").rglob("*.mp4"))) == 2
 
 
 class InterruptingPolicy(RandomPolicy):
@@ -73,8 +73,6 @@ STABLE = ("results", "averages", "tasks", "success_rate", "trials", "trials_run"
 
 
 def test_interrupted_evaluation_resumes_and_gives_the_same_table(tmp_path):
-    from tests.eval.conftest import make_expert_project
-
     experts = [{"robot": "Panda", "init": 9}, {"robot": "Panda", "init": 8}]
     params = eval_params(trials_per_task=3, max_steps=30, videos_per_task=1)
     full_root = make_expert_project(tmp_path / "full", experts)

@@ -3,7 +3,6 @@
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from vivla.config import SplitParams, parse_params
 from vivla.data.episode import Episode
@@ -47,10 +46,3 @@ def eval_params(**eval_overrides):
     ev.update(eval_overrides)
     return parse_params({"sim": {"cameras": ["agentview"], "image_size": 32},
                          "eval": ev, "tracking": {"enabled": False}})
-
-
-@pytest.fixture
-def expert_project(tmp_path):
-    """Panda experts from init states 0 and 1, a UR5e expert from init state 0 (task 0)."""
-    return make_expert_project(tmp_path / "project", [
-        {"robot": "Panda", "init": 0}, {"robot": "Panda", "init": 1}, {"robot": "UR5e", "init": 0}])
