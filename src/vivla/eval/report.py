@@ -130,13 +130,16 @@ def bar_plot(summary: dict[str, Any], suites: list[str], out: str | Path, title:
     x = np.arange(len(groups))
     for k, run in enumerate(runs):
         cond, emb = run.split("/")
-        vals = []
+        vals, labels = [], []
         for s, split in groups:
             rate = summary["results"].get(s, {}).get(split, {}).get(cond, {}).get(emb)
-            vals.append(rate["success_rate"] if rate and rate["trials"] else np.nan)
-        ax.bar(x - 0.4 + width * (k + 0.5), vals, width, label=run)
+            ran = bool(rate and rate["trials"])
+            vals.append(rate["success_rate"] if ran else np.nan)
+            labels.append(f"{rate['successes']}/{rate['trials']}" if ran else "")
+        bars = ax.bar(x - 0.4 + width * (k + 0.5), vals, width, label=run)
+        ax.bar_label(bars, labels, fontsize=6, padding=1)  # a 0% bar is still visible
     ax.set_xticks(x, [f"{SUITE_TITLES[s]}\n{split}" for s, split in groups], fontsize=8)
-    ax.set_ylim(0, 1.05)
+    ax.set_ylim(0, 1.12)
     ax.set_ylabel("success rate")
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=7, ncols=min(len(runs), 3))
