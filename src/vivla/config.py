@@ -359,7 +359,7 @@ class EvalPolicyParams(StrictModel):
         "scripted: the privileged demonstrator run inside each worker (harness check, ~100% "
         "on libero_object); random: uniform random actions (harness check, ~0%).")
     model: str | None = Field(
-        default="models/vivla", description="Model folder of the vivla policy (project-relative); "
+        default="models/posttrain", description="Model folder of the vivla policy (project-relative; "
         "required for kind vivla, unused otherwise.")
     chunk_size: PosInt = Field(
         default=1, description="Actions per call for the scripted and random policies "
