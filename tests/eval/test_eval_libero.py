@@ -154,3 +154,35 @@ def test_a_dead_worker_fails_its_trial_and_is_replaced():
     assert "worker process died (exit code 3) during step" in results[0].reason
     assert results[1].status == "failure" and results[1].steps == 3
     assert not mp.active_children()
+
+
+def _tiny_vivla_folder(folder):
+    """A randomly initialised ViVLA of the tests' small shapes, saved as a model folder."""
+    from tests.policy.conftest import policy_params
+    from vivla.models.vivla.building import build_policy
+    from vivla.models.vivla.vocabulary import build_tiny_tokenizer
+    from vivla.policy.train import policy_config
+
+    policy = policy_params().policy
+    tok = build_tiny_tokenizer([TASK0_TEXT, "pick up the ketchup"], policy.model.tokenizer_vocab)
+    model = build_policy(policy_config(policy, {"codebook_size": 8, "num_latent_tokens": 2}), tok)
+    model.save_pretrained(folder)
+    tok.save_pretrained(folder)
+    return model.config.action_chunk
+
+
+TASK0_TEXT = "pick up the alphabet soup and place it in the basket"
+
+
+def test_the_vivla_policy_runs_through_the_harness_under_every_condition(tmp_path):
+    """Contract with vivla.policy.load_policy: real observations in, (n, 7) chunks out."""
+    root = make_expert_project(tmp_path / "p", [{"robot": "Panda", "init": 4}])
+    chunk = _tiny_vivla_folder(root / "models/posttrain")
+    params = eval_params(policy={"kind": "vivla", "model": "models/posttrain"},
+                         trials_per_task=1, conditions=["full", "no_video", "no_language"],
+                         max_steps=2 * chunk + 1)
+    metrics = run_eval_libero(params, root)
+    assert metrics["trials_run"] == 3 and metrics["errors"] == 0
+    assert {f["steps"] for f in metrics["failures"]} == {2 * chunk + 1}
+    assert metrics["throughput"]["policy_calls"] >= 3  # batched: <= 3 chunks per trial
+    assert metrics["throughput"]["env_steps"] == 3 * (2 * chunk + 1)
