@@ -389,6 +389,9 @@ class EvalParams(StrictModel):
         default=None, description="Override of the protocol's per-suite step limits "
         "(220/280/300/520) for smoke runs; null = the protocol.")
     workers: PosInt = Field(default=2, description="Worker processes, one simulator each.")
+    cameras: list[Camera] | None = Field(
+        default=None, description="Cameras rendered for the policy; null = sim.cameras. Each "
+        "128 px camera costs ~30 ms per step on this machine, so render only what it reads.")
     hard_reset: bool = Field(
         default=True, description="Rebuild the MuJoCo model at every trial's reset (LIBERO's "
         "default; overrides sim.hard_reset here). Without it a trial's physics depends on the "

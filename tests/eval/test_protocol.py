@@ -122,3 +122,16 @@ def test_task_queue_keeps_a_worker_on_its_task():
     # first's task is done: the worker joins the task with trials left
     assert q.next_for(first.task).task == second.task
     assert len(q) == 1
+
+
+def test_eval_renders_its_own_cameras_and_hard_resets():
+    from vivla.eval.stage import eval_sim
+
+    params = parse_params({"sim": {"cameras": ["agentview", "robot0_eye_in_hand"],
+                                   "hard_reset": False},
+                           "eval": {"policy": {"kind": "random"}, "cameras": ["agentview"]}})
+    sim = eval_sim(params)
+    assert sim.cameras == ["agentview"] and sim.hard_reset is True
+    assert params.sim.cameras == ["agentview", "robot0_eye_in_hand"]  # demos keep theirs
+    default = eval_sim(parse_params({"eval": {"policy": {"kind": "random"}}}))
+    assert default.cameras == ["agentview", "robot0_eye_in_hand"]

@@ -17,7 +17,7 @@ import numpy as np
 from tqdm import tqdm
 
 from vivla.atomic import write_text_atomic
-from vivla.config import EvalPolicyParams, Params, params_hash
+from vivla.config import EvalPolicyParams, Params, SimParams, params_hash
 from vivla.data import schema
 from vivla.data.pairs import EPISODES_FILE
 from vivla.data.split import TaskSplit
@@ -82,11 +82,18 @@ def eval_fingerprint(params: Params, root: Path, experts_file: Path) -> str:
     ev = params.eval.model_dump(mode="json")
     for k in ("workers", "report_dir"):  # change how, not what, is evaluated
         ev.pop(k)
-    return params_hash({"eval": ev, "sim": params.sim.model_dump(mode="json"),
+    return params_hash({"eval": ev, "sim": eval_sim(params).model_dump(mode="json"),
                         "split": params.split.model_dump(mode="json"),
                         "policy": policy_fingerprint(params.eval.policy, root),
                         "experts": hashlib.sha256(experts_file.read_bytes()).hexdigest()[:16],
                         "code": code_fingerprint()})
+
+
+def eval_sim(params: Params) -> SimParams:
+    """The simulator settings of the evaluation: sim, with eval's cameras and hard reset."""
+    ev = params.eval
+    return params.sim.model_copy(update={"hard_reset": ev.hard_reset,
+                                         "cameras": ev.cameras or params.sim.cameras})
 
 
 def run_eval_libero(params: Params, root: Path, tracker=None,
@@ -111,7 +118,8 @@ def run_eval_libero(params: Params, root: Path, tracker=None,
     resumed = len(plan.runnable) - len(todo)
 
     report_dir = root / ev.report_dir
-    camera = "agentview" if "agentview" in params.sim.cameras else params.sim.cameras[0]
+    sim = eval_sim(params)
+    camera = "agentview" if "agentview" in sim.cameras else sim.cameras[0]
     videos = ExpertVideos(root, ev.expert_camera)
     bar = tqdm(total=len(plan.runnable), initial=resumed, desc="eval_libero (trials)",
                unit="trial")
@@ -137,7 +145,6 @@ def run_eval_libero(params: Params, root: Path, tracker=None,
     if todo:
         factory = policy_factory or make_policy
         policy = factory(ev.policy, root, ev.seed)
-        sim = params.sim.model_copy(update={"hard_reset": ev.hard_reset})
         runner = TrialRunner(policy, lambda t: EnvSpec.from_params(sim, t.suite, t.task_index,
                                                                    ev.robot),
                              ev.workers, params.sim.settle_steps, videos, camera)
