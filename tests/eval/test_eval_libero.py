@@ -186,3 +186,4 @@ def test_the_vivla_policy_runs_through_the_harness_under_every_condition(tmp_pat
     assert {f["steps"] for f in metrics["failures"]} == {2 * chunk + 1}
     assert metrics["throughput"]["policy_calls"] >= 3  # batched: <= 3 chunks per trial
     assert metrics["throughput"]["env_steps"] == 3 * (2 * chunk + 1)
+

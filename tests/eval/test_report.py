@@ -64,3 +64,14 @@ def test_bar_plot_and_rollout_video(tmp_path):
     assert back.shape == (9, 32, 64, 3)
     assert abs(float(back[:, :, :32].mean()) - 200) < 10
     assert not list((tmp_path / "v").glob(".*"))  # no temporary file left
+
+
+def test_a_table_made_only_of_errors_is_refused(tmp_path):
+    import pytest
+
+    from vivla.eval.stage import EvalError, require_measurement
+
+    require_measurement(summarize(RECORDS), tmp_path)  # one error among five: a measurement
+    errors = [r for r in RECORDS if r.status in ("error", "skipped")]
+    with pytest.raises(EvalError, match=r"every one of 1 trials .*simulator error: boom"):
+        require_measurement(summarize(errors), tmp_path)

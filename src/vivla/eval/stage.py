@@ -96,6 +96,15 @@ def eval_sim(params: Params) -> SimParams:
                                          "cameras": ev.cameras or params.sim.cameras})
 
 
+def require_measurement(summary: dict[str, Any], records_dir: Path) -> None:
+    """Fail when every trial that ran errored: such a table would measure nothing."""
+    if summary["trials_run"] and summary["errors"] == summary["trials_run"]:
+        reasons = sorted({f["reason"] for f in summary["failures"] if f["status"] == "error"})
+        raise EvalError(f"eval: every one of {summary['trials_run']} trials failed with an error, "
+                        f"so the table measures nothing (records in {records_dir}; delete them "
+                        f"to rerun): {'; '.join(reasons[:5])}")
+
+
 def run_eval_libero(params: Params, root: Path, tracker=None,
                     policy_factory: PolicyFactory | None = None) -> dict[str, Any]:
     """The ``eval_libero`` stage: returns its metrics (written by the caller)."""
@@ -162,6 +171,7 @@ def run_eval_libero(params: Params, root: Path, tracker=None,
                               report.markdown_table(summary, ev.suites, label, notes))
     plot = report.bar_plot(summary, ev.suites, report_dir / "success.png",
                            f"LIBERO success, {label}")
+    require_measurement(summary, records.dir)
     if tracker is not None:
         tracker.log_artifact(table)
         tracker.log_artifact(plot)
