@@ -165,7 +165,7 @@ policy:                       # ViVLA at the paper's scale (Qwen2.5-VL from a lo
 
 eval:                         # stage `eval_libero`: the LIBERO protocol (see DESIGN.md)
   policy:
-    kind: vivla               # vivla | scripted (harness check, ~100% on libero_object) | random (~0%)
+    kind: vivla               # vivla | scripted (harness check, 90-100% on libero_object) | random (~0%)
     model: models/posttrain   # model folder of kind vivla (vivla.policy.load_policy)
     chunk_size: 1             # actions per call of the scripted / random policy
   suites: [libero_spatial, libero_object, libero_goal, libero_10]

@@ -348,6 +348,8 @@ class PolicyParams(StrictModel):
     posttrain: PosttrainParams = PosttrainParams()
     eval: PolicyEvalParams = PolicyEvalParams()
     seed: int = 0
+
+
 EvalCondition = Literal["full", "no_video", "no_language"]
 
 
@@ -356,10 +358,10 @@ class EvalPolicyParams(StrictModel):
 
     kind: Literal["vivla", "scripted", "random"] = Field(
         default="vivla", description="vivla: a trained model folder (vivla.policy.load_policy); "
-        "scripted: the privileged demonstrator run inside each worker (harness check, ~100% "
+        "scripted: the privileged demonstrator run inside each worker (harness check, 90-100% "
         "on libero_object); random: uniform random actions (harness check, ~0%).")
     model: str | None = Field(
-        default="models/posttrain", description="Model folder of the vivla policy (project-relative; "
+        default="models/posttrain", description="Model folder of the vivla policy (project-relative); "
         "required for kind vivla, unused otherwise.")
     chunk_size: PosInt = Field(
         default=1, description="Actions per call for the scripted and random policies "
