@@ -4,7 +4,7 @@
   ``BatchPolicy``.
 - ``scripted``: the privileged scripted demonstrator, run inside each worker next
   to its simulator (``ScriptedWorkerPolicy``); a working harness reproduces its
-  known success rate (about 100% on libero_object).
+  known success rate (libero_object: 300/300 in bench/demonstrator_success.py).
 - ``random``: uniform random actions (``RandomPolicy``); a working harness gives
   about 0%.
 """
