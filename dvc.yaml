@@ -143,3 +143,24 @@ stages:
     metrics:
       - metrics/policy.json:
           cache: false
+  eval_libero:
+    cmd: vivla eval_libero
+    deps:
+      - src/vivla/eval
+      - src/vivla/policy/inference.py
+      - src/vivla/models/vivla
+      - src/vivla/sim
+      - models/posttrain
+      - data/demos
+      - data/pairs
+    params:
+      - sim
+      - split
+      - eval
+    outs:
+      - data/eval_libero:       # one record per finished trial: kept so a rerun resumes
+          persist: true
+      - reports/eval_libero
+    metrics:
+      - metrics/eval_libero.json:
+          cache: false

@@ -173,13 +173,9 @@ eval:                         # stage `eval_libero`: the LIBERO protocol (see DE
     kind: vivla               # vivla | scripted (harness check, 90-100% on libero_object) | random (~0%)
     model: models/posttrain   # model folder of kind vivla (vivla.policy.load_policy)
     chunk_size: 1             # actions per call of the scripted / random policy
-  suites: [libero_spatial, libero_object, libero_goal, libero_10]
-  tasks:                      # per suite; one seen + one unseen task here (null = all 10)
-    libero_spatial: [0, 2]
-    libero_object: [0, 4]
-    libero_goal: [0, 2]
-    libero_10: [0, 1]
-  trials_per_task: 2          # trial i starts from init_states[i] (paper: 50)
+  suites: [libero_object]     # the tiny data's suite (demos.suites); the paper file has all four
+  tasks: null                 # per suite, e.g. {libero_object: [0, 4]}; null = all 10 (8 seen, 2 unseen)
+  trials_per_task: 1          # trial i starts from init_states[i] (paper: 50)
   conditions: [full]          # full | no_video | no_language (the policy gets None for it)
   expert_embodiments: [Panda, UR5e]   # whose video is the expert video (UR5e: cross-embodiment)
   expert_camera: agentview

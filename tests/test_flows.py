@@ -56,3 +56,18 @@ def test_flow_runs_the_stages_through_dvc(dvc_project, tmp_path_factory, monkeyp
     assert done == ["first", "second", "third"]
     assert (dvc_project / "third.txt").read_text() == "a\nb\na\n"
     assert (dvc_project / "dvc.lock").exists()  # DVC recorded the runs
+
+
+def test_scheduled_deployments_are_defined():
+    from flows.deployments import NIGHTLY_CRON, WEEKLY_CRON, deployments
+
+    by_name = {d.name: d for d in deployments()}
+    assert set(by_name) == {"vivla-nightly-eval", "vivla-weekly-reproduce"}
+    nightly = by_name["vivla-nightly-eval"]
+    assert nightly.parameters["targets"] == ["eval_libero"]
+    crons = {d.name: [s.schedule.cron for s in d.schedules] for d in by_name.values()}
+    assert crons == {"vivla-nightly-eval": [NIGHTLY_CRON], "vivla-weekly-reproduce": [WEEKLY_CRON]}
+    # the nightly target is a stage of the project's DAG (the stage list lives in dvc.yaml)
+    import yaml
+
+    assert "eval_libero" in yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
