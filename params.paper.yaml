@@ -78,16 +78,21 @@ lat:                          # latent action tokenizer (A3C): lat_train, lat_ev
     decoder_hidden_size: 768
     decoder_layers: 12
     decoder_patch_size: 16
+    decoder_code_to_patches: false # paper: code tokens the decoder attends to
     discriminator: local_global
     discriminator_hidden_size: 768
     discriminator_layers: 12
     cycle: true
     cycle_temperature: 1.0
+    cycle_through_decoder: true
+    cycle_codebook_grad: true
     buffer_batches: 4         # paper: 4 previous batches
     recon_weight: 1.0
     vq_weight: 1.0
     cycle_weight: 0.5
     gan_weight: 0.05
+    motion_weight: 0.0        # plain MSE
+    motion_threshold: 0.05
   variants:                   # same data and budget; the first one labels the data
     a3c: {}
     genie: {cycle: false, discriminator: none}
@@ -97,6 +102,10 @@ lat:                          # latent action tokenizer (A3C): lat_train, lat_ev
   discriminator_lr: 1.0e-4
   weight_decay: 0.01
   restart_dead_codes_every: 25
+  vq_warmup_steps: 0          # no warm-ups: pretrained DINOv2 features
+  vq_ramp_steps: 0
+  a3c_start_step: 0
+  a3c_ramp_steps: 0
   checkpoint_every: 2000
   log_every: 50
   eval_pairs: 4096

@@ -64,7 +64,8 @@ lat:                          # latent action tokenizer (A3C): lat_train, lat_ev
     image_size: 64
     dinov2: {hidden_size: 64, num_hidden_layers: 2, num_attention_heads: 4, mlp_ratio: 2, patch_size: 8}
     dinov2_path: null         # pretrained DINOv2 folder at the paper scale
-    freeze_dinov2: false      # random DINOv2 at tiny scale: train it
+    freeze_dinov2: true       # random DINOv2 at tiny scale, kept fixed: an encoder probe regressing the
+                              # eef motion reached held-out R2 0.67 in 300 steps with it, 0.27 training it
     hidden_size: 128
     num_layers: 2
     num_heads: 4
@@ -78,25 +79,36 @@ lat:                          # latent action tokenizer (A3C): lat_train, lat_ev
     decoder_hidden_size: 128
     decoder_layers: 2
     decoder_patch_size: 8
+    decoder_code_to_patches: true # the latent action also added to every patch token: with
+                              # codes through attention alone the codebook collapsed (perplexity 1.8)
     discriminator: local_global
     discriminator_hidden_size: 96
     discriminator_layers: 2
     cycle: true
     cycle_temperature: 1.0
+    cycle_through_decoder: true # paper: the cycle loss trains the decoder too
+    cycle_codebook_grad: false  # the cycle cross-entropy cannot move the codes (spreading them lowers it)
     buffer_batches: 4         # paper: 4 previous batches
     recon_weight: 1.0
     vq_weight: 1.0
-    cycle_weight: 0.5
-    gan_weight: 0.05
+    cycle_weight: 0.003       # against a motion-weighted MSE of ~0.013: at 0.5 the cycle collapsed the
+                              # codes, at 0.01 too (perplexity 1.8-2.0 held-out)
+    gan_weight: 0.0002        # at 0.05 the GAN put noise in every frame; 0.0005 still cost ~2 dB
+    motion_weight: 9.0        # reconstruction: a changed pixel weighs up to 10x (the arm is ~10% of the
+    motion_threshold: 0.05    # pixels; copying I_t otherwise wins most of the MSE without any code)
   variants:                   # same data and budget; the first one labels the data
     a3c: {}
     genie: {cycle: false, discriminator: none}
-  steps: 400
+  steps: 500                  # per variant; both in about 6 min on 2 idle cores
   batch_size: 16
   lr: 3.0e-4
-  discriminator_lr: 1.0e-4
+  discriminator_lr: 5.0e-5    # a slower discriminator: its generator loss grew fast at 1e-4
   weight_decay: 0.01
   restart_dead_codes_every: 25
+  vq_warmup_steps: 250        # the decoder sees the continuous latent first (codebook fitted meanwhile):
+  vq_ramp_steps: 100          # quantizing from step 0 the codes never carried motion (gain 0.00 dB at 800)
+  a3c_start_step: 350         # cycle and GAN only once the codes mean motion, then ramped in
+  a3c_ramp_steps: 50
   checkpoint_every: 100
   log_every: 10
   eval_pairs: 256

@@ -35,7 +35,10 @@ def matmul_peak_gflops(n: int = 2048, repeats: int = 5) -> float:
 
 
 def bench_scale(params_file: str, batch: int, steps: int) -> dict:
-    params = load_params(params_file, [f"lat.batch_size={batch}", "lat.restart_dead_codes_every=0"])
+    # every term on from the first step (no warm-ups): the step lat_train makes after them
+    params = load_params(params_file, [f"lat.batch_size={batch}", "lat.restart_dead_codes_every=0",
+                                       "lat.vq_warmup_steps=0", "lat.vq_ramp_steps=0",
+                                       "lat.a3c_start_step=0", "lat.a3c_ramp_steps=0"])
     cfg = variant_config(params.lat, next(iter(params.lat.variants)))
     trainer = TokenizerTrainer(cfg, params.lat)
     s = cfg.image_size
