@@ -157,13 +157,14 @@ def test_a3c_terms_are_off_until_their_warm_up_scale_is_positive():
                                torch.tensor(0.5 * (full.loss.item() - base)), rtol=1e-4, atol=1e-6)
 
 
-@pytest.mark.parametrize("through_decoder, codebook_grad", [(False, False), (True, False),
-                                                             (False, True)])
-def test_cycle_gradient_to_decoder_and_codebook_can_be_cut(through_decoder, codebook_grad):
+@pytest.mark.parametrize("through_decoder, codebook_grad, frozen", [
+    (False, False, False), (True, False, False), (False, True, False),
+    (True, False, True)])  # a frozen DINOv2 still passes the gradient to the generated frame
+def test_cycle_gradient_to_decoder_and_codebook_can_be_cut(through_decoder, codebook_grad, frozen):
     torch.manual_seed(0)
     cfg = small_config(recon_weight=0.0, vq_weight=0.0, gan_weight=0.0, cycle_weight=1.0,
                        discriminator="none", cycle_through_decoder=through_decoder,
-                       cycle_codebook_grad=codebook_grad)
+                       cycle_codebook_grad=codebook_grad, freeze_dinov2=frozen)
     model = LatentActionTokenizer(cfg)
     torch.nn.init.normal_(model.decoder.to_pixels.weight, std=0.02)   # a decoder that renders
     x, y = frames(8)

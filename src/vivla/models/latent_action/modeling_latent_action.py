@@ -178,9 +178,11 @@ class LatentActionEncoder(nn.Module):
 
     def features(self, frames: torch.Tensor) -> torch.Tensor:
         """DINOv2 patch tokens (B, N, C), without the CLS token."""
+        # A frozen DINOv2 has requires_grad=False weights, but gradients still pass through
+        # it to generated frames: the cycle loss trains the decoder through the encoder.
+        # (Real frames need no grad, so no graph is built for them.)
         x = (frames - self.mean) / self.std
-        with torch.set_grad_enabled(torch.is_grad_enabled() and not self.freeze_dinov2):
-            return self.dinov2(pixel_values=x).last_hidden_state[:, 1:]
+        return self.dinov2(pixel_values=x).last_hidden_state[:, 1:]
 
     def forward(self, frame_t: torch.Tensor, frame_th: torch.Tensor) -> torch.Tensor:
         b = frame_t.shape[0]
