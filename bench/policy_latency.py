@@ -1,7 +1,7 @@
 """ViVLA inference and training-step ratios, measured side by side in one run.
 
     .venv/bin/python bench/policy_latency.py [--params params.yaml] [--repeats 5]
-        [--video-frames 32] [--image-size 112] [--batch 4]
+        [--video-frames 32] [--image-size 112] [--batch 4] [--threads N]
 
 Same model, same inputs for each pair of measurements (interleaved, median of
 ``--repeats``), so the ratios hold on a noisy machine:
@@ -83,13 +83,16 @@ def main() -> None:
     ap.add_argument("--video-frames", type=int, default=32)
     ap.add_argument("--image-size", type=int, default=112)
     ap.add_argument("--batch", type=int, default=4, help="training batch for the masking ratio")
+    ap.add_argument("--threads", type=int, default=None,
+                    help="torch threads (default: params.torch_threads, 0 = torch's default)")
     args = ap.parse_args()
 
     params = load_params(args.params, [f"policy.model.video_frames={args.video_frames}",
                                        f"policy.model.max_video_groups={args.video_frames // 2}",
                                        f"policy.model.image_size={args.image_size}"])
-    if params.torch_threads:
-        torch.set_num_threads(params.torch_threads)
+    threads = params.torch_threads if args.threads is None else args.threads
+    if threads:
+        torch.set_num_threads(threads)
     cfg = policy_config(params.policy, {"codebook_size": params.lat.model.codebook_size,
                                         "num_latent_tokens": params.lat.model.num_latent_tokens})
     tok = build_tiny_tokenizer(["put the black bowl on the plate"], 300)
