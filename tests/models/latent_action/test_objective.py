@@ -6,8 +6,13 @@ import torch.nn.functional as F
 
 from vivla.models.latent_action import LatentActionTokenizer
 from vivla.models.latent_action.buffer import LatentActionBuffer
-from vivla.models.latent_action.objective import (cycle_targets, discriminator_loss, generator_step,
-                                                  motion_weights, reconstruction_loss)
+from vivla.models.latent_action.objective import (
+    cycle_targets,
+    discriminator_loss,
+    generator_step,
+    motion_weights,
+    reconstruction_loss,
+)
 
 from .test_modeling_latent_action import frames, small_config
 
