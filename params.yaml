@@ -93,13 +93,13 @@ lat:                          # latent action tokenizer (A3C): lat_train, lat_ev
     vq_weight: 1.0
     cycle_weight: 0.003       # against a motion-weighted MSE of ~0.013: at 0.5 the cycle collapsed the
                               # codes, at 0.01 too (perplexity 1.8-2.0 held-out)
-    gan_weight: 0.0002        # at 0.05 the GAN put noise in every frame; 0.0005 still cost ~2 dB
+    gan_weight: 0.0002        # at 0.05 the GAN put noise in every frame; 0.0005 still cost 1.8 dB
     motion_weight: 9.0        # reconstruction: a changed pixel weighs up to 10x (the arm is ~10% of the
     motion_threshold: 0.05    # pixels; copying I_t otherwise wins most of the MSE without any code)
   variants:                   # same data and budget; the first one labels the data
     a3c: {}
     genie: {cycle: false, discriminator: none}
-  steps: 500                  # per variant; both in about 6 min on 2 idle cores
+  steps: 500                  # per variant; both: 395-485 s on 1 thread, CPU shared by other jobs
   batch_size: 16
   lr: 3.0e-4
   discriminator_lr: 5.0e-5    # a slower discriminator: its generator loss grew fast at 1e-4
