@@ -22,7 +22,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from flows.reproduce import reproduce  # noqa: E402
+from flows.reproduce import reproduce
 
 REPO = os.environ.get("VIVLA_REPO", str(Path(__file__).resolve().parents[1]))
 NIGHTLY_CRON = "0 2 * * *"

@@ -52,3 +52,18 @@ def test_metric_names_are_made_valid_for_mlflow():
 
     assert metric_name("pairs.Panda->UR5e (x)") == "pairs.Panda-_UR5e _x_"
     assert metric_name("tasks.libero_goal/3:ok") == "tasks.libero_goal/3:ok"
+
+
+def test_a_second_project_logs_to_its_own_store(tmp_path, monkeypatch):
+    """mlflow.set_tracking_uri() exports MLFLOW_TRACKING_URI; the next project must not inherit it."""
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    p = parse_params({"tracking": {"tracking_uri": "sqlite:///mlruns.db"}})
+    for name in ("a", "b"):
+        root = tmp_path / name
+        root.mkdir()
+        (root / "x.md").write_text(name)
+        with stage_run("pairs", p, p.pairs, root) as run:
+            run.log_artifact(root / "x.md")
+    for name in ("a", "b"):
+        found = list((tmp_path / name / "mlartifacts").rglob("x.md"))
+        assert [f.read_text() for f in found] == [name]

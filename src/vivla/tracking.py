@@ -21,9 +21,15 @@ from pydantic import BaseModel
 
 from vivla.config import Params, TrackingParams, params_hash
 
+# URIs this process handed to mlflow.set_tracking_uri(), which writes MLFLOW_TRACKING_URI
+# itself: such a value is ours, not the user's, and must not send a second project's runs
+# to the first one's store.
+_SET_HERE: set[str] = set()
+
 
 def resolve_tracking_uri(tracking: TrackingParams, root: Path) -> str:
-    uri = os.environ.get("MLFLOW_TRACKING_URI") or tracking.tracking_uri
+    env = os.environ.get("MLFLOW_TRACKING_URI")
+    uri = env if env and env not in _SET_HERE else tracking.tracking_uri
     prefix = "sqlite:///"
     if uri.startswith(prefix) and not uri[len(prefix):].startswith("/"):
         uri = prefix + str((root / uri[len(prefix):]).resolve())
@@ -97,7 +103,9 @@ def stage_run(stage: str, params: Params, section: BaseModel,
     import mlflow
 
     root = Path(root).resolve()
-    mlflow.set_tracking_uri(resolve_tracking_uri(params.tracking, root))
+    uri = resolve_tracking_uri(params.tracking, root)
+    _SET_HERE.add(uri)
+    mlflow.set_tracking_uri(uri)
     name = params.tracking.experiment
     if mlflow.get_experiment_by_name(name) is None:
         mlflow.create_experiment(name, artifact_location=artifact_location(params.tracking, root))
