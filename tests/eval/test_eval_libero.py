@@ -30,10 +30,11 @@ def test_scripted_demonstrator_through_the_harness_solves_libero_object(tmp_path
     path = root / "params.yaml"
     path.write_text(yaml.safe_dump(params))
     metrics = run_stage("eval_libero", str(path), [], root)
+    assert metrics["errors"] == 0, metrics["failures"]  # e.g. a worker killed for memory
     run = metrics["results"]["libero_object"]["seen"]["full"]
     assert run["Panda"]["success_rate"] == 1.0 and run["Panda"]["trials"] == 1
     assert run["UR5e"]["success_rate"] == 1.0 and run["UR5e"]["trials"] == 1
-    assert metrics["skipped"] == 0 and metrics["errors"] == 0
+    assert metrics["skipped"] == 0
     records = {p.stem: json.loads(p.read_text())
                for p in (root / "data/eval_libero/trials").glob("*.json")}
     assert sorted(records) == ["libero_object-t00-full-Panda-i00", "libero_object-t00-full-UR5e-i00"]
@@ -79,6 +80,7 @@ def test_interrupted_evaluation_resumes_and_gives_the_same_table(tmp_path):
     # One worker here, two below: the outcome must not depend on the scheduling either.
     full = run_eval_libero(params.model_copy(update={"eval": params.eval.model_copy(
         update={"workers": 1})}), full_root)
+    assert full["errors"] == 0, full["failures"]
     # A random policy solves nothing (30 steps here; about zero at any horizon).
     assert full["success_rate"] == 0.0 and full["trials_run"] == 3
     assert {f["reason"] for f in full["failures"]} == {"no success within 30 steps"}
