@@ -147,7 +147,7 @@ stages:
     cmd: vivla eval_libero
     deps:
       - src/vivla/eval
-      - src/vivla/policy/inference.py
+      - src/vivla/policy
       - src/vivla/models/vivla
       - src/vivla/sim
       - models/posttrain
@@ -160,7 +160,13 @@ stages:
     outs:
       - data/eval_libero:       # one record per finished trial: kept so a rerun resumes
           persist: true
-      - reports/eval_libero
+      - reports/eval_libero/videos:
+          persist: true
+      - reports/eval_libero/table.md:
+          cache: false
+    plots:
+      - reports/eval_libero/success.png:
+          cache: false
     metrics:
       - metrics/eval_libero.json:
           cache: false

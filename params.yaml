@@ -187,7 +187,8 @@ eval:                         # stage `eval_libero`: the LIBERO protocol (see DE
     chunk_size: 1             # actions per call of the scripted / random policy
   suites: [libero_object]     # the tiny data's suite (demos.suites); the paper file has all four
   tasks: null                 # per suite, e.g. {libero_object: [0, 4]}; null = all 10 (8 seen, 2 unseen)
-  trials_per_task: 1          # trial i starts from init_states[i] (paper: 50)
+  trials_per_task: 2          # trial i starts from init_states[i] (paper: 50); the UR5e videos
+                              # come from init 0, so its trial 0 is skipped (never the trial's own)
   conditions: [full]          # full | no_video | no_language (the policy gets None for it)
   expert_embodiments: [Panda, UR5e]   # whose video is the expert video (UR5e: cross-embodiment)
   expert_camera: agentview
