@@ -14,13 +14,10 @@ from __future__ import annotations
 
 import json
 import shutil
-import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
-from tqdm import tqdm
 
 from vivla.atomic import atomic_directory, write_json_atomic
 from vivla.config import LatParams, Params, params_hash
@@ -28,7 +25,8 @@ from vivla.latent.data import FramePairs, episode_table, split_tables, step_batc
 from vivla.models.latent_action import LatentActionConfig, LatentActionTokenizer
 from vivla.models.latent_action.buffer import LatentActionBuffer
 from vivla.models.latent_action.objective import codebook_usage, discriminator_loss, generator_step
-from vivla.training.checkpoint import CheckpointError, load_training_state, save_training_state
+from vivla.training.checkpoint import load_training_state, save_training_state
+from vivla.training.loop import run_steps
 
 
 def variant_config(lat: LatParams, name: str) -> LatentActionConfig:
@@ -122,30 +120,13 @@ def train_variant(name: str, config: LatentActionConfig, lat: LatParams, data: F
                   out_dir: Path, tracker=None) -> dict[str, Any]:
     ckpt = out_dir.parent / f".{out_dir.name}.checkpoint"
     trainer = TokenizerTrainer(config, lat)
-    resumed_from = 0
-    if ckpt.exists():
-        try:
-            trainer.load(ckpt)
-            resumed_from = trainer.step
-        except CheckpointError:
-            shutil.rmtree(ckpt)  # another configuration's state: start over
-    t0 = time.perf_counter()
-    history: list[dict[str, float]] = []
-    bar = tqdm(total=lat.steps, initial=trainer.step, desc=f"lat_train[{name}]", unit="step")
-    while trainer.step < lat.steps:
-        batch = data.batch(step_batch(len(data), lat.batch_size, lat.seed, trainer.step))
-        m = trainer.train_step(batch)
-        history.append(m)
-        bar.update()
-        if trainer.step % lat.log_every == 0 or trainer.step == lat.steps:
-            bar.set_postfix_str(f"rec {m['loss/reconstruction']:.4f} ppl "
-                                f"{m['codebook/perplexity']:.1f}")
-            if tracker is not None:
-                tracker.log_metrics({f"{name}/{k}": v for k, v in m.items()}, step=trainer.step)
-        if trainer.step % lat.checkpoint_every == 0 and trainer.step < lat.steps:
-            trainer.save(ckpt)
-    bar.close()
-    seconds = time.perf_counter() - t0
+    run = run_steps(
+        f"lat_train[{name}]", trainer,
+        lambda: trainer.train_step(data.batch(step_batch(len(data), lat.batch_size, lat.seed,
+                                                         trainer.step))),
+        lat.steps, lat.log_every, lat.checkpoint_every, ckpt,
+        lambda m: f"rec {m['loss/reconstruction']:.4f} ppl {m['codebook/perplexity']:.1f}", tracker)
+    seconds, resumed_from = run["seconds"], run["resumed_from_step"]
     with atomic_directory(out_dir) as tmp:
         trainer.model.save_pretrained(tmp)
         (tmp / "training.json").write_text(json.dumps(
@@ -154,9 +135,8 @@ def train_variant(name: str, config: LatentActionConfig, lat: LatParams, data: F
             indent=2))
     if ckpt.exists():
         shutil.rmtree(ckpt)
-    last = history[-min(len(history), 20):]
-    summary = {k: float(np.mean([h[k] for h in last if k in h])) for k in (last[0] if last else {})}
-    return {"final_window_mean": summary, "seconds": seconds, "resumed_from_step": resumed_from,
+    return {"final_window_mean": run["final_window_mean"], "seconds": seconds,
+            "resumed_from_step": resumed_from,
             "steps_per_second": (lat.steps - resumed_from) / max(seconds, 1e-9)}
 
 

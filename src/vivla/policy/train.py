@@ -16,13 +16,10 @@ from __future__ import annotations
 
 import json
 import shutil
-import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
-from tqdm import tqdm
 
 from vivla.atomic import atomic_directory
 from vivla.config import Params, PolicyParams, PolicyTrainParams, params_hash
@@ -36,7 +33,8 @@ from vivla.models.vivla import (
 )
 from vivla.models.vivla.vocabulary import build_tiny_tokenizer
 from vivla.policy.data import PairDataset, SampleMix, step_rng
-from vivla.training.checkpoint import CheckpointError, load_training_state, save_training_state
+from vivla.training.checkpoint import load_training_state, save_training_state
+from vivla.training.loop import run_steps
 
 LORA_DIR = "adapter"
 MERGED_DIR = "merged"
@@ -130,37 +128,13 @@ class PolicyTrainer:
 
 def train_loop(name: str, trainer: PolicyTrainer, ckpt: Path, tracker=None) -> dict[str, Any]:
     tp = trainer.train
-    resumed_from = 0
-    if ckpt.exists():
-        try:
-            trainer.load(ckpt)
-            resumed_from = trainer.step
-        except CheckpointError:
-            if trainer.accelerator.is_main_process:
-                shutil.rmtree(ckpt)  # another configuration's state: start over
-    main = trainer.accelerator.is_main_process
-    t0 = time.perf_counter()
-    history: list[dict[str, float]] = []
-    bar = tqdm(total=tp.steps, initial=trainer.step, desc=name, unit="step", disable=not main)
-    while trainer.step < tp.steps:
-        m = trainer.train_step()
-        history.append(m)
-        bar.update()
-        if trainer.step % tp.log_every == 0 or trainer.step == tp.steps:
-            bar.set_postfix_str(f"loss {m['loss']:.3f} code {m['code_loss']:.3f} "
-                                f"L1 {m['action_l1']:.3f}")
-            if tracker is not None:
-                tracker.log_metrics({f"{name}/{k}": v for k, v in m.items()}, step=trainer.step)
-        if trainer.step % tp.checkpoint_every == 0 and trainer.step < tp.steps:
-            trainer.save(ckpt)
-    bar.close()
-    seconds = time.perf_counter() - t0
-    last = history[-min(len(history), 20):]
-    keys = sorted({k for h in last for k in h})
-    return {"final_window_mean": {k: float(np.mean([h[k] for h in last if k in h])) for k in keys},
-            "seconds": seconds, "resumed_from_step": resumed_from, "steps": tp.steps,
-            "seconds_per_step": seconds / max(tp.steps - resumed_from, 1),
-            "processes": trainer.accelerator.num_processes}
+    run = run_steps(name, trainer, trainer.train_step, tp.steps, tp.log_every, tp.checkpoint_every,
+                    ckpt, lambda m: f"loss {m['loss']:.3f} code {m['code_loss']:.3f} "
+                                    f"L1 {m['action_l1']:.3f}",
+                    tracker, main_process=trainer.accelerator.is_main_process)
+    run.update(steps=tp.steps, processes=trainer.accelerator.num_processes,
+               seconds_per_step=run["seconds"] / max(tp.steps - run["resumed_from_step"], 1))
+    return run
 
 
 def _fingerprint(stage: str, config: ViVLAConfig, policy: PolicyParams, train: PolicyTrainParams,
