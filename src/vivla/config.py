@@ -81,6 +81,10 @@ class DemoRobotParams(StrictModel):
         default="agent", description="agent: actions used for training the policy; expert: "
         "only the video is used (the paper's UR-arm expert).")
     episodes_per_task: PosInt = Field(default=4, description="Successful episodes kept per task.")
+    first_init_state: Annotated[int, Field(ge=0, le=49)] = Field(
+        default=0, description="Attempt k starts from LIBERO init state (first + k) mod 50. An "
+        "expert robot offset from the evaluation trials (which use init states 0, 1, ...) gives "
+        "every trial an expert video that was not recorded from the trial's own scene.")
 
 
 class DemosParams(StrictModel):

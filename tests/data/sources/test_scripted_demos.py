@@ -121,6 +121,26 @@ def test_an_unsupported_plan_fails_each_attempt_with_the_reason(tmp_path, monkey
     assert summary["tasks_below_0.9"] == ["Panda/libero_object/0"]
 
 
+def test_a_robot_starts_its_attempts_from_its_first_init_state(tmp_path, monkeypatch):
+    from vivla.sim.demonstrator import UnsupportedTaskError
+
+    seen = []
+
+    def unsupported(*args, init_state_index, **kwargs):
+        seen.append(init_state_index)
+        raise UnsupportedTaskError("no plan")
+
+    monkeypatch.setattr("vivla.sim.demonstrator.run_demo", unsupported)
+    robots = [{"robot": "Panda", "episodes_per_task": 1, "first_init_state": 48}]
+    with pytest.raises(scripted_demos.DemosError):
+        run_stage("demos", _params_file(tmp_path, max_attempts_per_task=3, robots=robots), [],
+                  tmp_path)
+    assert seen == [48, 49, 0]  # wraps around LIBERO's 50 init states
+    records = [json.loads(r.read_text())
+               for r in sorted((tmp_path / "data/demos.partial/attempts").glob("*.json"))]
+    assert [r["init_state_index"] for r in records] == [48, 49, 0]
+
+
 def test_jobs_cover_every_robot_and_task_longest_suite_first():
     from vivla.config import parse_params
 

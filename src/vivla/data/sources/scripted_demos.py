@@ -2,7 +2,7 @@
 
 One job per (robot, suite, task) runs in a worker process with one environment; it
 makes attempts from LIBERO's init states (attempt k starts from init state
-k mod 50, with its own seed for the demonstrator's noise) until it has
+(first_init_state + k) mod 50, with its own seed for the demonstrator's noise) until it has
 ``episodes_per_task`` successes or ``max_attempts_per_task`` attempts. Every
 attempt leaves a record and every success a shard in the store's partial
 folder, so a rerun after an interruption continues where it stopped. Only
@@ -43,6 +43,7 @@ class TaskJob:
     role: str
     episodes: int
     max_attempts: int
+    first_init_state: int
     max_steps: int
     settle_steps: int
     seed: int
@@ -102,7 +103,7 @@ def record_task(job: TaskJob) -> list[AttemptRecord]:
         if env is None:  # built lazily: a fully resumed task needs no simulator
             env = LiberoEnv(job.spec)
         seed = attempt_seed(job.seed, suite, task, k, job.spec.robot)
-        init_index = k % N_INIT_STATES
+        init_index = (job.first_init_state + k) % N_INIT_STATES
         demo = ScriptedDemonstrator(env, job.noise, np.random.default_rng(seed))
         try:
             result = run_demo(env, demo, init_state_index=init_index, seed=seed,
@@ -150,6 +151,7 @@ def demo_jobs(params: Params, root: Path) -> list[TaskJob]:
     jobs = [
         TaskJob(spec=EnvSpec.from_params(params.sim, suite, t, r.robot), role=r.role,
                 episodes=r.episodes_per_task, max_attempts=d.max_attempts_per_task,
+                first_init_state=r.first_init_state,
                 max_steps=d.max_steps_for(suite), settle_steps=params.sim.settle_steps,
                 seed=d.seed, noise=d.noise, post_success_steps=d.post_success_steps,
                 store=str(root / d.output), fps=float(params.sim.control_freq))
