@@ -147,7 +147,8 @@ policy:                       # ViVLA at the paper's scale (Qwen2.5-VL from a lo
     localisation: 0.1
   pretrain:
     steps: 30000              # paper: 30k steps, global batch 256 (8 per device), lr 2e-5
-    batch_size: 256
+    batch_size: 256           # global: processes x micro-batches x micro_batch_size
+    micro_batch_size: 8       # per forward on one GPU (paper: 8 per device)
     lr: 2.0e-5
     weight_decay: 0.0
     grad_clip: 1.0
@@ -159,6 +160,7 @@ policy:                       # ViVLA at the paper's scale (Qwen2.5-VL from a lo
     robot: Panda
     steps: 10000
     batch_size: 64
+    micro_batch_size: 8
     lr: 2.0e-5
     weight_decay: 0.0
     grad_clip: 1.0

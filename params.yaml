@@ -155,7 +155,8 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     localisation: 0.1         # where in the video is the agent's frame?
   pretrain:
     steps: 300
-    batch_size: 8
+    batch_size: 8             # samples per optimizer step, over all processes
+    micro_batch_size: null    # per forward; null = a process's whole share (accumulation off)
     lr: 1.0e-3
     weight_decay: 0.0
     grad_clip: 1.0
@@ -167,6 +168,7 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     robot: Panda              # the target robot (agent embodiment) post-trained on
     steps: 150
     batch_size: 8
+    micro_batch_size: null
     lr: 1.0e-3
     weight_decay: 0.0
     grad_clip: 1.0

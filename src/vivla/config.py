@@ -328,7 +328,12 @@ class PolicyTrainParams(StrictModel):
     """One training stage of the policy (``pretrain`` or ``posttrain``)."""
 
     steps: PosInt = 300
-    batch_size: PosInt = 8
+    batch_size: PosInt = Field(default=8, description="Samples per optimizer step, over all "
+                               "processes.")
+    micro_batch_size: PosInt | None = Field(
+        default=None, description="Samples per forward on one process; a process's share of the "
+        "batch is accumulated over micro-batches of this size (null: the whole share at once). "
+        "The gradient equals the whole batch's.")
     lr: Annotated[float, Field(gt=0)] = 3e-4
     weight_decay: NonNegFloat = 0.0
     grad_clip: Annotated[float, Field(gt=0)] = 1.0

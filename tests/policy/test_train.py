@@ -103,6 +103,32 @@ def test_pretrain_resumes_with_the_same_next_loss(policy_project, tmp_path, monk
         torch.testing.assert_close(wa[k], wb[k], rtol=1e-5, atol=1e-6)
 
 
+def test_micro_batches_accumulate_the_whole_batch_gradient(policy_project, tmp_path, monkeypatch):
+    """batch 4 in micro-batches of 1 gives the gradient and loss of batch 4 at once."""
+    from vivla.policy import train as T
+
+    original = T.PolicyTrainer.train_step
+    seen: dict = {}
+
+    def step(self):
+        m = original(self)
+        seen[self.train.micro_batch_size] = (m, {n: p.grad.clone() for n, p in
+                                                 self.model.named_parameters()
+                                                 if p.grad is not None})
+        return m
+
+    monkeypatch.setattr(T.PolicyTrainer, "train_step", step)
+    for micro in (None, 1):
+        root = _copy(policy_project, tmp_path / str(micro))
+        run_pretrain(policy_params(pretrain={"steps": 1, "micro_batch_size": micro}), root)
+    (whole, g_whole), (micro, g_micro) = seen[None], seen[1]
+    for k in ("loss", "code_loss", "structure_loss", "action_l1", "code_accuracy"):
+        assert micro[k] == pytest.approx(whole[k], rel=1e-5, abs=1e-6), k
+    assert g_whole.keys() == g_micro.keys() and len(g_whole) > 10
+    for name, g in g_whole.items():
+        torch.testing.assert_close(g_micro[name], g, rtol=1e-4, atol=1e-6, msg=name)
+
+
 def test_missing_inputs_are_named(policy_project, tmp_path):
     shutil.copytree(policy_project / "data/pairs", tmp_path / "data/pairs")
     with pytest.raises(FileNotFoundError, match="labels.json"):

@@ -4,7 +4,8 @@
 ``posttrain`` loads it, wraps the language model with LoRA (peft) and trains the
 adapters and the action decoder (fully) on the target robot's seen pairs. Both
 run through ``accelerate`` (multi-process capable: each process takes its share
-of every batch, DDP averages the gradients), draw batch k as a pure function of
+of every batch, accumulated over micro-batches when ``micro_batch_size`` is set,
+and DDP averages the gradients), draw batch k as a pure function of
 (seed, k), checkpoint every ``checkpoint_every`` steps (safetensors: model,
 optimizer, step) and resume from the last checkpoint with the same next loss.
 Outputs are ``save_pretrained`` folders with the tokenizer beside the weights;
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +33,7 @@ from vivla.models.vivla import (
     collate,
     load_tokenizer,
 )
+from vivla.models.vivla.modeling_vivla import loss_target_counts
 from vivla.models.vivla.vocabulary import build_tiny_tokenizer
 from vivla.policy.data import PairDataset, SampleMix, step_rng
 from vivla.training.checkpoint import load_training_state, save_training_state
@@ -92,8 +95,9 @@ class PolicyTrainer:
         self.core: ViVLAForActionPrediction = core
         self.stats = (core.action_mean.cpu().numpy(), core.action_std.cpu().numpy())
 
-    def batch(self, step: int) -> dict[str, Any]:
-        """This process's items of batch ``step`` (item j goes to process j mod world size)."""
+    def micro_batches(self, step: int) -> list[dict[str, Any]]:
+        """This process's items of batch ``step`` (item j goes to process j mod world size),
+        collated in micro-batches of ``micro_batch_size``."""
         acc = self.accelerator
         items = range(acc.process_index, self.train.batch_size, acc.num_processes)
         encoded = []
@@ -101,20 +105,43 @@ class PolicyTrainer:
             rng = step_rng(self.seed, step, j)
             sample = self.data.sample(rng, self.mix, *self.stats)
             encoded.append(self.builder.encode(sample, rng))
-        return collate(encoded, self.core.token_ids.pad)
+        size = self.train.micro_batch_size or len(encoded)
+        return [collate(encoded[i:i + size], self.core.token_ids.pad)
+                for i in range(0, len(encoded), size)]
 
     def train_step(self) -> dict[str, float]:
-        batch = self.batch(self.step)
+        """One optimizer step; each loss term is the mean over all of this process's targets."""
+        chunks = self.micro_batches(self.step)
+        counts = [loss_target_counts(c) for c in chunks]
+        totals = {k: sum(c[k] for c in counts) for k in counts[0]}
+        weights = {"code_loss": self.core.config.code_loss_weight,
+                   "structure_loss": self.core.config.structure_loss_weight,
+                   "action_l1": self.core.config.action_loss_weight}
+        accuracy_of = {"code_accuracy": "code_loss", "structure_accuracy": "structure_loss"}
         self.ddp.train()
-        with self.accelerator.autocast():
-            out = self.ddp(**batch)
         self.opt.zero_grad(set_to_none=True)
-        self.accelerator.backward(out["loss"])
+        logged: dict[str, float] = {}
+        for i, (chunk, count) in enumerate(zip(chunks, counts, strict=True)):
+            # DDP all-reduces on the last micro-batch's backward only.
+            sync = (nullcontext() if i == len(chunks) - 1
+                    else self.accelerator.no_sync(self.ddp))
+            with sync:
+                with self.accelerator.autocast():
+                    out = self.ddp(**chunk)
+                share = {k: count[k] / totals[k] if totals[k] else 0.0 for k in weights}
+                loss = sum(weights[k] * share[k] * out[k] for k in weights)
+                self.accelerator.backward(loss)
+            for k in weights:
+                logged[k] = logged.get(k, 0.0) + share[k] * float(out[k].detach())
+            for k, term in accuracy_of.items():
+                if k in out:
+                    logged[k] = logged.get(k, 0.0) + share[term] * float(out[k].detach())
+        logged["loss"] = sum(weights[k] * logged[k] for k in weights)
         if self.accelerator.sync_gradients:
             self.accelerator.clip_grad_norm_(self.ddp.parameters(), self.train.grad_clip)
         self.opt.step()
         self.step += 1
-        return {k: float(v.detach()) for k, v in out.items()}
+        return logged
 
     def save(self, folder: Path) -> None:
         if self.accelerator.is_main_process:

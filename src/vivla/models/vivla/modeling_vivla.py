@@ -44,6 +44,23 @@ class AttentionPoolingActionDecoder(nn.Module):
         return self.mlp(self.norm(pooled[:, 0])).view(-1, self.chunk, self.action_dim)
 
 
+def action_rows(act_valid: torch.Tensor, action_mask: torch.Tensor) -> torch.Tensor:
+    """Samples of a batch whose action chunk is trained on (an ACT block and a valid target)."""
+    return act_valid.any(-1) & (action_mask.sum(-1) > 0)
+
+
+def loss_target_counts(batch: dict[str, Any]) -> dict[str, int]:
+    """How many targets each loss term of ``forward`` averages over in ``batch``.
+
+    A batch split into micro-batches weighs each micro-batch's mean by its share of these
+    counts, so the accumulated gradient equals the whole batch's.
+    """
+    rows = action_rows(batch["act_valid"], batch["action_mask"])
+    return {"code_loss": int((batch["code_targets"] != IGNORE).sum()),
+            "structure_loss": int((batch["struct_targets"] != IGNORE).sum()),
+            "action_l1": int(batch["action_mask"][rows].sum())}
+
+
 class ViVLAForActionPrediction(PreTrainedModel):
     config_class = ViVLAConfig
     base_model_prefix = "vivla"
@@ -167,7 +184,7 @@ class ViVLAForActionPrediction(PreTrainedModel):
         else:
             out["structure_loss"] = zero
         act_valid, action_mask = act_valid.to(dev), action_mask.to(dev)
-        rows = act_valid.any(-1) & (action_mask.sum(-1) > 0)
+        rows = action_rows(act_valid, action_mask)
         if rows.any():
             act_hidden = torch.gather(hidden, 1, act_positions.to(dev).unsqueeze(-1).expand(
                 -1, -1, hidden.shape[-1]))
