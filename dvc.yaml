@@ -87,7 +87,7 @@ stages:
       - metrics/lat_label.json:
           cache: false
   pretrain:
-    cmd: vivla pretrain
+    cmd: ${policy.launcher} pretrain   # params.yaml policy.launcher (torchrun at the paper scale)
     deps:
       - src/vivla/models/vivla
       - src/vivla/policy/data.py
@@ -110,7 +110,7 @@ stages:
       - metrics/pretrain.json:
           cache: false
   posttrain:
-    cmd: vivla posttrain
+    cmd: ${policy.launcher} posttrain
     deps:
       - src/vivla/models/vivla
       - src/vivla/policy/data.py

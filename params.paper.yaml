@@ -174,6 +174,7 @@ policy:                       # ViVLA at the paper's scale (Qwen2.5-VL from a lo
     samples: 1024
     seed: 1
   seed: 0
+  launcher: torchrun --nproc_per_node 8 -m vivla.cli   # one process per GPU (accelerate under torchrun)
 
 eval:                         # stage `eval_libero`: the LIBERO protocol (see DESIGN.md)
   policy:

@@ -182,6 +182,7 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     samples: 64               # held-out unseen-task samples, each with and without video
     seed: 1
   seed: 0
+  launcher: vivla                # one process; params.paper.yaml: one per GPU
 
 eval:                         # stage `eval_libero`: the LIBERO protocol (see DESIGN.md)
   policy:

@@ -103,3 +103,14 @@ def test_tokenizer_params_mirror_the_model_config():
     assert set(LatModelParams.model_fields) == set(init) - {"self", "kwargs"}
     cfg = LatentActionConfig(**LatModelParams().model_dump())
     assert cfg.codebook_size == 16 and cfg.dinov2["patch_size"] == 8
+
+
+def test_training_launcher_must_start_vivla_and_dvc_yaml_uses_it(tmp_path):
+    assert parse_params({"policy": {"launcher": "torchrun --nproc_per_node 8 -m vivla.cli"}})
+    with pytest.raises(ParamsError, match=r"'policy.launcher'.*must end in `vivla`"):
+        parse_params({"policy": {"launcher": "python train.py"}})
+    import yaml
+
+    stages = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+    assert stages["pretrain"]["cmd"] == "${policy.launcher} pretrain"
+    assert stages["posttrain"]["cmd"] == "${policy.launcher} posttrain"

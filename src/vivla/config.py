@@ -375,6 +375,18 @@ class PolicyParams(StrictModel):
     posttrain: PosttrainParams = PosttrainParams()
     eval: PolicyEvalParams = PolicyEvalParams()
     seed: int = 0
+    launcher: str = Field(
+        default="vivla", description="How dvc.yaml starts `pretrain` and `posttrain`: `vivla` "
+        "(one process) or a multi-process launcher ending in `-m vivla.cli`, e.g. "
+        "`torchrun --nproc_per_node 8 -m vivla.cli` (one process per GPU).")
+
+    @field_validator("launcher")
+    @classmethod
+    def _launches_vivla(cls, v: str) -> str:
+        if not (v.split()[-1:] == ["vivla"] or v.split()[-2:] == ["-m", "vivla.cli"]):
+            raise ValueError(f"{v!r} must end in `vivla` or `-m vivla.cli` (the stage name "
+                             "is appended)")
+        return v
 
 
 EvalCondition = Literal["full", "no_video", "no_language"]
