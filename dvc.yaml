@@ -14,6 +14,8 @@ stages:
       - demos
     outs:
       - data/demos
+      - reports/demos_success.md:
+          cache: false
     plots:
       - reports/demos_contact_sheet.png
     metrics:

@@ -39,6 +39,7 @@ demos:                        # stage `demos`: scripted privileged demonstrator
     action_noise: 0.0
   output: data/demos
   contact_sheet: reports/demos_contact_sheet.png
+  success_table: reports/demos_success.md   # successes / attempts per task and robot
 
 split:                        # seen / unseen tasks (ViVLA: 8 seen + 2 unseen per suite)
   unseen:                     # no episode of these tasks enters tokenizer or policy training

@@ -110,6 +110,8 @@ class DemosParams(StrictModel):
     output: str = Field(default="data/demos", description="Episode store written by the stage.")
     contact_sheet: str = Field(default="reports/demos_contact_sheet.png",
                                description="PNG with a few frames per (task, embodiment).")
+    success_table: str = Field(default="reports/demos_success.md",
+                               description="Markdown table: attempt success per task and robot.")
 
     @field_validator("robots")
     @classmethod

@@ -42,6 +42,9 @@ def test_demos_stage_writes_a_store_of_successful_episodes_and_metrics(tmp_path)
     assert len(metrics["failed_attempts"]) == metrics["attempts"] - metrics["episodes_kept"]
     assert (tmp_path / "mlruns.db").exists()
     assert (tmp_path / "reports/demos_contact_sheet.png").stat().st_size > 0
+    t = metrics["tasks"]["Panda"]["libero_object/0"]
+    table = (tmp_path / "reports/demos_success.md").read_text()
+    assert f"| libero_object | 0 | {t['successes']}/{t['attempts']}" in table
 
 
 def test_interrupted_demos_resume_without_redoing_attempts(tmp_path, monkeypatch):
@@ -177,3 +180,19 @@ def test_changed_demonstrator_code_discards_the_partial_attempts(tmp_path, monke
 def test_code_fingerprint_covers_the_simulator_package():
     assert scripted_demos.code_fingerprint() == scripted_demos.code_fingerprint()
     assert len(scripted_demos.code_fingerprint()) == 16
+
+
+def test_success_table_marks_the_tasks_below_0_9():
+    def rates(ok, n):
+        return {"successes": ok, "attempts": n, "success_rate": ok / n, "seconds_per_episode": 30.0}
+
+    metrics = {"tasks": {"Panda": {"libero_10/1": rates(0, 3), "libero_10/0": rates(2, 2)},
+                         "UR5e": {"libero_10/0": rates(1, 1)}},
+               "suites": {"Panda": {"libero_10": rates(2, 5)}, "UR5e": {"libero_10": rates(1, 1)}},
+               "tasks_below_0.9": ["Panda/libero_10/1"]}
+    table = scripted_demos.success_table(metrics).splitlines()
+    assert table[0] == "| suite | task | Panda | UR5e |"
+    assert table[2] == "| libero_10 | 0 | 2/2 | 1/1 |"
+    assert table[3] == "| libero_10 | 1 | 0/3 **<0.9** | - |"   # UR5e never ran task 1
+    assert "| libero_10 | 2/5 (0.40), 30 s/attempt | 1/1 (1.00), 30 s/attempt |" in table
+    assert table[-1] == "Tasks below 0.9 (successes / attempts): Panda/libero_10/1."

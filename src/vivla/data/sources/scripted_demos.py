@@ -223,6 +223,40 @@ def summarize(records: list[AttemptRecord], workers: int, wall_seconds: float,
     }
 
 
+def success_table(metrics: dict[str, Any]) -> str:
+    """Markdown: successes / attempts of every task, one column per robot, by suite.
+
+    A robot-task job stops at its ``episodes_per_task`` successes, so 2/2 and 2/3 are both
+    "enough demos"; the rate column of ``metrics/demos.json`` is successes / attempts.
+    """
+    robots = sorted(metrics["tasks"])
+    keys = sorted({k for per in metrics["tasks"].values() for k in per},
+                  key=lambda k: (k.split("/")[0], int(k.split("/")[1])))
+    lines = ["| suite | task | " + " | ".join(robots) + " |",
+             "| --- | ---: | " + " | ".join("---:" for _ in robots) + " |"]
+    for key in keys:
+        suite, task = key.split("/")
+        cells = []
+        for robot in robots:
+            t = metrics["tasks"][robot].get(key)
+            cells.append("-" if t is None else
+                         f"{t['successes']}/{t['attempts']}" + (" **<0.9**" if t["success_rate"] < 0.9
+                                                                else ""))
+        lines.append(f"| {suite} | {task} | " + " | ".join(cells) + " |")
+    lines += ["", "| suite | " + " | ".join(robots) + " |",
+              "| --- | " + " | ".join("---:" for _ in robots) + " |"]
+    for suite in sorted({s for per in metrics["suites"].values() for s in per}):
+        cells = []
+        for robot in robots:
+            t = metrics["suites"][robot].get(suite)
+            cells.append("-" if t is None else f"{t['successes']}/{t['attempts']} "
+                         f"({t['success_rate']:.2f}), {t['seconds_per_episode']:.0f} s/attempt")
+        lines.append(f"| {suite} | " + " | ".join(cells) + " |")
+    below = metrics.get("tasks_below_0.9", [])
+    lines += ["", f"Tasks below 0.9 (successes / attempts): {', '.join(below) if below else 'none'}."]
+    return "\n".join(lines) + "\n"
+
+
 def run_demos(params: Params, root: Path, tracker=None) -> dict[str, Any]:
     """The ``demos`` stage: returns its metrics (written by the caller)."""
     from vivla.sim.workers import run_jobs
@@ -261,6 +295,10 @@ def run_demos(params: Params, root: Path, tracker=None) -> dict[str, Any]:
                          f"(attempt records in {writer.partial / 'attempts'}): {'; '.join(reasons)}")
     store = writer.finalize()
     sheet = contact_sheet(store, root / d.contact_sheet)
+    metrics = summarize(records, d.workers, wall, store.summary())
+    table = root / d.success_table
+    write_text_atomic(table, success_table(metrics))
     if tracker is not None:
         tracker.log_artifact(sheet)
-    return summarize(records, d.workers, wall, store.summary())
+        tracker.log_artifact(table)
+    return metrics
