@@ -80,8 +80,9 @@ class TrialRecord:
 class TrialRecords:
     """The folder of trial records (``eval.output``), tied to one fingerprint."""
 
-    def __init__(self, root: str | Path, fingerprint: str):
+    def __init__(self, root: str | Path, fingerprint: str, record_type: type = TrialRecord):
         self.root = Path(root)
+        self.record_type = record_type  # a dataclass with a ``key`` (real-robot records too)
         self.dir = self.root / "trials"
         stamp = self.root / "fingerprint"
         if stamp.exists() and stamp.read_text().strip() != fingerprint:
@@ -96,7 +97,7 @@ class TrialRecords:
         out = {}
         for f in sorted(self.dir.glob("*.json")):
             try:
-                out[f.stem] = TrialRecord(**json.loads(f.read_text()))
+                out[f.stem] = self.record_type(**json.loads(f.read_text()))
             except (json.JSONDecodeError, TypeError) as err:
                 raise ValueError(f"{f}: not a trial record ({err}); delete it to rerun the "
                                  "trial") from None

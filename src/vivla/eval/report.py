@@ -19,7 +19,7 @@ SUITE_TITLES = {"libero_spatial": "Spatial", "libero_object": "Object", "libero_
 SPLITS = ("seen", "unseen")
 
 
-def _rate(recs: list[TrialRecord]) -> dict[str, Any]:
+def rate_of(recs: list[TrialRecord]) -> dict[str, Any]:
     ran = [r for r in recs if r.ran]
     ok = sum(r.success for r in ran)
     return {"success_rate": ok / len(ran) if ran else None, "successes": ok, "trials": len(ran),
@@ -42,19 +42,19 @@ def summarize(records: Iterable[TrialRecord]) -> dict[str, Any]:
         tasks.setdefault((r.suite, r.task_index, r.condition, r.expert_embodiment), []).append(r)
     results: dict[str, Any] = {}
     for (suite, split, cond, emb), g in groups.items():
-        results.setdefault(suite, {}).setdefault(split, {}).setdefault(cond, {})[emb] = _rate(g)
+        results.setdefault(suite, {}).setdefault(split, {}).setdefault(cond, {})[emb] = rate_of(g)
     per_task: dict[str, Any] = {}
     for (suite, task, cond, emb), g in tasks.items():
         entry = per_task.setdefault(f"{suite}/{task}", {"split": g[0].split,
                                                         "instruction": "", "runs": {}})
         entry["instruction"] = entry["instruction"] or next((r.instruction for r in g
                                                              if r.instruction), "")
-        entry["runs"][run_label(cond, emb)] = _rate(g)
+        entry["runs"][run_label(cond, emb)] = rate_of(g)
     by_run: dict[str, Any] = {}
     for r in recs:
         by_run.setdefault(run_label(r.condition, r.expert_embodiment), {}).setdefault(
             r.split, []).append(r)
-    averages = {run: {split: _rate(v) for split, v in sorted(s.items())}
+    averages = {run: {split: rate_of(v) for split, v in sorted(s.items())}
                 for run, s in sorted(by_run.items())}
     ran = [r for r in recs if r.ran]
     return {
@@ -72,7 +72,7 @@ def summarize(records: Iterable[TrialRecord]) -> dict[str, Any]:
     }
 
 
-def _cell(rate: dict[str, Any] | None) -> str:
+def cell(rate: dict[str, Any] | None) -> str:
     if not rate or not rate["trials"]:
         return "–"
     return f"{rate['success_rate']:.2f} ({rate['successes']}/{rate['trials']})"
@@ -92,9 +92,9 @@ def markdown_table(summary: dict[str, Any], suites: list[str], policy: str,
         row = [policy, cond, emb]
         for s in suites:
             for split in SPLITS:
-                row.append(_cell(summary["results"].get(s, {}).get(split, {}).get(cond, {})
+                row.append(cell(summary["results"].get(s, {}).get(split, {}).get(cond, {})
                                  .get(emb)))
-        row += [_cell(summary["averages"][run].get(split)) for split in SPLITS]
+        row += [cell(summary["averages"][run].get(split)) for split in SPLITS]
         lines.append("| " + " | ".join(row) + " |")
     out = ["# LIBERO evaluation", "", "Success rate (successes/trials run) per suite, seen and "
            "unseen tasks.", "", *lines, ""]
@@ -102,18 +102,24 @@ def markdown_table(summary: dict[str, Any], suites: list[str], policy: str,
             "|---|---|---|" + "---:|" * len(runs)]
     for task, entry in summary["tasks"].items():
         out.append(f"| {task} | {entry['split']} | {entry['instruction']} | "
-                   + " | ".join(_cell(entry["runs"].get(r)) for r in runs) + " |")
+                   + " | ".join(cell(entry["runs"].get(r)) for r in runs) + " |")
     out.append("")
-    if summary["failures"]:
-        reasons: dict[str, int] = {}
-        for f in summary["failures"]:
-            reasons[f"{f['status']}: {f['reason']}"] = reasons.get(f"{f['status']}: {f['reason']}",
-                                                                   0) + 1
-        out += ["## Trials not solved", "", "| Outcome | Trials |", "|---|---:|"]
-        out += [f"| {k} | {v} |" for k, v in sorted(reasons.items())]
-        out.append("")
+    out += failures_table(summary["failures"])
     out += [f"- {n}" for n in notes]
     return "\n".join(out) + "\n"
+
+
+def failures_table(failures: list[dict[str, Any]]) -> list[str]:
+    """Markdown lines counting the unsolved trials by outcome and reason (none: no lines)."""
+    if not failures:
+        return []
+    reasons: dict[str, int] = {}
+    for f in failures:
+        k = f"{f['status']}: {f['reason']}"
+        reasons[k] = reasons.get(k, 0) + 1
+    out = ["## Trials not solved", "", "| Outcome | Trials |", "|---|---:|"]
+    out += [f"| {k} | {v} |" for k, v in sorted(reasons.items())]
+    return [*out, ""]
 
 
 def bar_plot(summary: dict[str, Any], suites: list[str], out: str | Path, title: str) -> Path:
@@ -143,6 +149,13 @@ def bar_plot(summary: dict[str, Any], suites: list[str], out: str | Path, title:
     ax.set_ylabel("success rate")
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=7, ncols=min(len(runs), 3))
+    return save_png(fig, out)
+
+
+def save_png(fig, out: str | Path) -> Path:
+    """A matplotlib figure as a PNG, written atomically; the figure is closed."""
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
