@@ -8,6 +8,8 @@
     vivla data import-libero FILE... --out STORE       LIBERO HDF5 demos -> store
     vivla data import-lerobot DIR --out STORE --camera SRC=DST ...   LeRobot v3.0 -> store
     vivla data export-lerobot STORE --out DIR          store -> LeRobot v3.0 dataset
+    vivla robot run SESSION.yaml --model DIR | --policy scripted|random   real-robot session
+    vivla robot report DIR        rewrite a session's report from its trial records
 """
 
 from __future__ import annotations
@@ -46,7 +48,42 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("store", help="path of the store folder")
         p.add_argument("--out", default=None, help="PNG path for 'sheet' (default: STORE.png)")
     _add_data_io_parsers(data_sub)
+    _add_robot_parsers(sub)
     return parser
+
+
+# -- vivla robot run | report --------------------------------------------------------------------
+def _add_robot_parsers(sub: argparse._SubParsersAction) -> None:
+    p_robot = sub.add_parser("robot", help="real-robot evaluation sessions (operator in the loop)")
+    robot_sub = p_robot.add_subparsers(dest="action", metavar="ACTION", required=True)
+    p = robot_sub.add_parser("run", help="run or resume a session (see "
+                             "configs/real_robot.example.yaml)")
+    p.add_argument("config", metavar="CONFIG.yaml", help="session file")
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument("--model", metavar="DIR", help="trained ViVLA model folder")
+    which.add_argument("--policy", choices=["scripted", "random"],
+                       help="harness checks: the scripted demonstrator (sim only), random actions")
+    p = robot_sub.add_parser("report", help="rewrite a session's report from its trial records")
+    p.add_argument("folder", metavar="DIR", help="the session's output folder")
+
+
+def _run_robot(args: argparse.Namespace, root: Path) -> int:
+    from vivla.eval.policies import PolicyLoadError
+    from vivla.eval.real.run import report_folder, run_session_file
+    from vivla.eval.real.session import SessionError
+
+    try:
+        if args.action == "report":
+            metrics = report_folder(args.folder)
+        else:
+            kind = args.policy or "vivla"
+            metrics = run_session_file(args.config, root, kind, args.model)
+    except (SessionError, PolicyLoadError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    print(json.dumps({k: v for k, v in metrics.items() if not isinstance(v, (dict, list))},
+                     indent=2))
+    return 0
 
 
 # -- vivla data import-libero | import-lerobot | export-lerobot ----------------------------------
@@ -169,6 +206,8 @@ def main(argv: list[str] | None = None) -> int:
             params = load_params(args.file or args.params, args.set)
             print(f"ok: {args.file or args.params or 'params.yaml'} (scale={params.scale})")
             return 0
+        if args.command == "robot":
+            return _run_robot(args, root)
         if args.command == "data" and args.action in DATA_IO_ACTIONS:
             return _run_data_io(args)
         if args.command == "data":
