@@ -305,6 +305,24 @@ def test_example_session_file_validates():
     assert all(t.sim.suite == "libero_object" for t in cfg.tasks)
 
 
+def test_session_file_run_and_report_keep_the_policy_and_task_order(tmp_path):
+    from vivla.eval.real.run import report_folder, run_session_file
+
+    np.save(tmp_path / "v.npy", np.zeros((2, 8, 8, 3), np.uint8))
+    path = tmp_path / "s.yaml"
+    path.write_text("max_steps: 3\ntrials_per_task: 1\noutput: out\ntracking: {enabled: false}\n"
+                    "tasks:\n" + "".join(
+                        f"  - {{name: {n}, instruction: do {n}, split: {s}, video: v.npy, "
+                        "sim: {suite: libero_object, task_index: 0}}\n"
+                        for n, s in (("zeta", "seen"), ("alpha", "unseen"))))
+    metrics = run_session_file(path, tmp_path, "random", robot=FakeRobot(),
+                               operator=ScriptedOperator(verdicts=[True]), clock=FakeClock())
+    assert metrics["policy"] == "random" and list(metrics["tasks"]) == ["zeta", "alpha"]
+    again = report_folder(tmp_path / "out")  # records are read in file-name order
+    assert again["policy"] == "random" and list(again["tasks"]) == ["zeta", "alpha"]
+    assert again["averages"] == metrics["averages"]
+
+
 @pytest.mark.sim
 def test_cli_session_on_the_simulator_with_mlflow(tmp_path, capsys):
     import mlflow

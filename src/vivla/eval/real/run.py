@@ -12,17 +12,15 @@ import json
 from pathlib import Path
 from typing import Any
 
-from vivla.atomic import write_json_atomic
 from vivla.config import EvalPolicyParams, Params
 from vivla.eval.policies import make_policy, policy_fingerprint
 from vivla.eval.real.config import RealRobotParams, load_session
 from vivla.eval.real.operator import ConsoleOperator, SimOperator
 from vivla.eval.real.report import write_report
 from vivla.eval.real.robot import SimRobot, make_robot
-from vivla.eval.real.session import Session, SessionError, load_records
+from vivla.eval.real.session import SESSION_FILE, Session, SessionError, load_records
 
 STAGE = "real_robot"
-SESSION_FILE = "session.json"  # the policy's label and the notes, for `vivla robot report`
 
 
 class SimScriptedPolicy:
@@ -72,11 +70,11 @@ def run_session_file(config: str | Path, root: str | Path, kind: str, model: str
     params = Params(tracking=cfg.tracking, sim=cfg.sim.sim)  # what stage_run reads
     label, notes = policy_label(p), session_notes(cfg, str(config))
     out = root / cfg.output
-    write_json_atomic(out / SESSION_FILE, {"policy": label, "notes": notes,
-                                           "config": str(config)})
+    meta = {"policy": label, "notes": notes, "config": str(config),
+            "tasks": [t.name for t in cfg.tasks]}
     with stage_run(STAGE, params, cfg, root) as tracker:
         session = Session(cfg, root, policy, robot, operator, clock=clock, tracker=tracker,
-                          policy_id=policy_fingerprint(p, root))
+                          policy_id=policy_fingerprint(p, root), meta=meta)
         records = session.run()
         metrics = write_report(records.values(), out / "report", label, notes)
         tracker.log_metrics(metrics)
@@ -99,5 +97,7 @@ def report_folder(folder: str | Path) -> dict[str, Any]:
         raise SessionError(f"{folder}/trials: no trial records")
     meta_file = folder / SESSION_FILE
     meta = json.loads(meta_file.read_text()) if meta_file.exists() else {}
-    return write_report(records.values(), folder / "report", meta.get("policy", "unknown policy"),
+    order = {name: i for i, name in enumerate(meta.get("tasks", []))}  # the session's order
+    recs = sorted(records.values(), key=lambda r: (order.get(r.task, len(order)), r.key))
+    return write_report(recs, folder / "report", meta.get("policy", "unknown policy"),
                         meta.get("notes", []))

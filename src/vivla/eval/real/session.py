@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from vivla.atomic import write_json_atomic
 from vivla.config import params_hash
 from vivla.data import schema
 from vivla.data.episode import Episode
@@ -36,6 +37,7 @@ from vivla.eval.records import STATUSES, TrialRecords
 
 ROLLOUTS = "rollouts"   # the session's episode store, inside its output folder
 SLOT = 0                # one robot: one policy slot
+SESSION_FILE = "session.json"  # the policy's label, notes, task order: for `vivla robot report`
 
 
 class SessionError(RuntimeError):
@@ -105,8 +107,9 @@ def expert_label(task: RealTaskParams) -> str:
 
 
 def plan_trials(cfg: RealRobotParams) -> list[RealTrial]:
-    return [RealTrial(t, i, trial_seed(cfg.seed, "real", k, i), cfg.max_steps)
-            for k, t in enumerate(cfg.tasks) for i in range(cfg.trials_per_task)]
+    # Seeded by the task's name, not its position: reordering tasks keeps every trial's seed.
+    return [RealTrial(t, i, trial_seed(cfg.seed, f"real/{t.name}", 0, i), cfg.max_steps)
+            for t in cfg.tasks for i in range(cfg.trials_per_task)]
 
 
 def load_video(task: RealTaskParams, root: Path) -> np.ndarray:
@@ -176,7 +179,8 @@ class Session:
     """Runs the missing trials of a session; ``run()`` returns every planned trial's record."""
 
     def __init__(self, cfg: RealRobotParams, root: str | Path, policy, robot, operator,
-                 clock: Clock | None = None, tracker=None, policy_id: str = ""):
+                 clock: Clock | None = None, tracker=None, policy_id: str = "",
+                 meta: dict[str, Any] | None = None):
         self.cfg = cfg
         self.root = Path(root)
         self.out = self.root / cfg.output
@@ -186,6 +190,7 @@ class Session:
         self.clock = clock or WallClock()
         self.tracker = tracker
         self.policy_id = policy_id
+        self.meta = meta
         self.trials = plan_trials(cfg)
 
     def _records(self) -> TrialRecords:
@@ -201,6 +206,8 @@ class Session:
     def run(self) -> dict[str, RealTrialRecord]:
         videos = {t.name: load_video(t, self.root) for t in self.cfg.tasks}  # before moving
         records = self._records()
+        if self.meta is not None:  # only once the folder is known to be this session's
+            write_json_atomic(self.out / SESSION_FILE, self.meta)
         planned = {t.key for t in self.trials}
         done = {k: r for k, r in records.load().items() if k in planned}
         todo = [t for t in self.trials if t.key not in done]
