@@ -125,6 +125,13 @@ def test_safety_layer_clips_to_the_bounds_and_limits_the_change():
     # arm components move at most 0.3 per step; the gripper is not limited
     np.testing.assert_allclose(robot.applied[1], [0.2, -0.2, 0.2, 0, 0, 0, -1])
     assert (safe.clipped_steps, safe.limited_steps) == (2, 1)
+    grip = SafeRobot(robot, low=[-1] * 7, high=[1] * 7, max_gripper_delta=0.5)
+    grip.apply([0, 0, 0, 0, 0, 0, 1])
+    grip.apply([1, 0, 0, 0, 0, 0, -1])  # the arm is not limited; the gripper moves 0.5
+    np.testing.assert_allclose(robot.applied[3], [1, 0, 0, 0, 0, 0, 0.5])
+    grip.home()  # after homing the next command is not limited by the one before
+    grip.apply([0, 0, 0, 0, 0, 0, -1])
+    assert robot.applied[4][6] == -1
 
 
 def test_safety_layer_rejects_a_non_finite_action_and_stops_the_robot():
