@@ -5,9 +5,9 @@
 # This example drives the `sim` backend (LIBERO stands in for the robot, its init states
 # for the operator placing the objects, check_success() for the operator's verdict) on
 # four libero_object tasks, two seen and two unseen (params.yaml split: unseen 4 and 9).
-# The expert videos are the UR5e demos in data/demos (`dvc repro demos`; the episode
-# indices are those of the tiny params' store: check with `vivla data info data/demos`),
-# a different arm from the agent's, as the paper's human videos are. On hardware, give
+# The expert videos are the UR5e demos in data/demos (`dvc repro demos`), found by
+# instruction and embodiment: a different arm from the agent's, as the paper's human
+# videos are. On hardware, give
 # each task a `video:` file (the recorded human demonstration) and drop `sim:`.
 backend: sim
 trials_per_task: 10        # paper: 10 trials per task
@@ -34,23 +34,23 @@ tasks:
     instruction: pick up the alphabet soup and place it in the basket
     split: seen
     store: data/demos
-    episode: 20
+    expert_embodiment: UR5e
     sim: {suite: libero_object, task_index: 0, first_init_state: 10}
   - name: cream_cheese
     instruction: pick up the cream cheese and place it in the basket
     split: seen
     store: data/demos
-    episode: 21
+    expert_embodiment: UR5e
     sim: {suite: libero_object, task_index: 1, first_init_state: 10}
   - name: ketchup
     instruction: pick up the ketchup and place it in the basket
     split: unseen
     store: data/demos
-    episode: 24
+    expert_embodiment: UR5e
     sim: {suite: libero_object, task_index: 4, first_init_state: 10}
   - name: orange_juice
     instruction: pick up the orange juice and place it in the basket
     split: unseen
     store: data/demos
-    episode: 29
+    expert_embodiment: UR5e
     sim: {suite: libero_object, task_index: 9, first_init_state: 10}

@@ -277,6 +277,32 @@ def test_missing_video_is_named_before_the_robot_moves(tmp_path):
     assert robot.log == []
 
 
+def test_expert_video_from_a_store_by_embodiment(tmp_path):
+    from tests.latent.conftest import square_episode
+    from vivla.data.store import EpisodeStoreWriter
+    from vivla.eval.real.config import RealTaskParams
+    from vivla.eval.real.session import load_video
+
+    writer = EpisodeStoreWriter(tmp_path / "demos", fps=20)
+    for robot in ("Panda", "UR5e"):
+        writer.add(square_episode("move the square left", robot, 0), f"e-{robot}")
+    writer.finalize()
+    store = EpisodeStore(tmp_path / "demos")
+
+    def task(**kw):
+        return RealTaskParams(name="left", instruction="move the square left", split="unseen",
+                              store="demos", **kw)
+
+    video = load_video(task(expert_embodiment="UR5e"), tmp_path)
+    ur5e = [i for i, ep in enumerate(store.episodes) if ep["vivla/embodiment"] == "UR5e"][0]
+    np.testing.assert_array_equal(
+        video, store.read_frames(ur5e, "observation.images.agentview"))
+    with pytest.raises(SessionError, match=r"tasks\[left\]\.expert_embodiment: .*no Human"):
+        load_video(task(expert_embodiment="Human"), tmp_path)
+    with pytest.raises(ValueError, match="exactly one of `episode`"):
+        task(episode=0, expert_embodiment="UR5e")
+
+
 def test_console_operator_prompts(tmp_path):
     answers = iter(["", "s", "maybe", "y", "n", "u"])
     op = ConsoleOperator(input_fn=lambda _: next(answers), print_fn=lambda *a: None)

@@ -55,7 +55,11 @@ class RealTaskParams(StrictModel):
     store: str | None = Field(
         default=None, description="Episode store holding the expert video (project-relative).")
     episode: Annotated[int, Field(ge=0)] | None = Field(
-        default=None, description="Episode index in `store`.")
+        default=None, description="Episode index in `store`; or give `expert_embodiment`.")
+    expert_embodiment: str | None = Field(
+        default=None, description="With `store` and no `episode`: the store's first episode of "
+        "this instruction recorded by this embodiment (e.g. UR5e), found by content, so the "
+        "session file does not depend on episode numbering.")
     camera: Camera = Field(default="agentview", description="Camera of the store's episode used "
                            "as the video.")
     sim: SimTaskParams | None = Field(
@@ -66,10 +70,12 @@ class RealTaskParams(StrictModel):
         if (self.video is None) == (self.store is None):
             raise ValueError(f"task {self.name!r}: give exactly one of `video` (a file) or "
                              "`store` + `episode`")
-        if self.store is not None and self.episode is None:
-            raise ValueError(f"task {self.name!r}: `store` needs `episode` (an episode index)")
-        if self.store is None and self.episode is not None:
-            raise ValueError(f"task {self.name!r}: `episode` is only used with `store`")
+        if self.store is not None and (self.episode is None) == (self.expert_embodiment is None):
+            raise ValueError(f"task {self.name!r}: `store` needs exactly one of `episode` (an "
+                             "episode index) or `expert_embodiment`")
+        if self.store is None and (self.episode is not None or self.expert_embodiment is not None):
+            raise ValueError(f"task {self.name!r}: `episode` / `expert_embodiment` are only used "
+                             "with `store`")
         return self
 
 

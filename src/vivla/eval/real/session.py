@@ -103,7 +103,10 @@ class RealTrialRecord:
 
 
 def expert_label(task: RealTaskParams) -> str:
-    return task.video if task.video else f"{task.store}#{task.episode}/{task.camera}"
+    if task.video:
+        return task.video
+    which = task.episode if task.episode is not None else task.expert_embodiment
+    return f"{task.store}#{which}/{task.camera}"
 
 
 def plan_trials(cfg: RealRobotParams) -> list[RealTrial]:
@@ -133,13 +136,22 @@ def load_video(task: RealTaskParams, root: Path) -> np.ndarray:
     else:
         try:
             store = EpisodeStore(root / task.store)
-            if task.episode >= len(store):
-                raise SessionError(f"{where}.episode: {task.episode} out of range; {store.root} "
+            episode = task.episode
+            if episode is None:
+                found = [i for i, ep in enumerate(store.episodes)
+                         if ep["tasks"][0] == task.instruction
+                         and ep["vivla/embodiment"] == task.expert_embodiment]
+                if not found:
+                    raise SessionError(f"{where}.expert_embodiment: {store.root} has no "
+                                       f"{task.expert_embodiment} episode of {task.instruction!r}")
+                episode = found[0]
+            if episode >= len(store):
+                raise SessionError(f"{where}.episode: {episode} out of range; {store.root} "
                                    f"holds {len(store)} episodes")
-            video = store.read_frames(task.episode, schema.CAMERA_FEATURES[task.camera])
+            video = store.read_frames(episode, schema.CAMERA_FEATURES[task.camera])
         except (StoreError, KeyError) as err:
             raise SessionError(f"{where}.store: {err}") from None
-        source = f"{task.store} episode {task.episode}"
+        source = f"{task.store} episode {episode}"
     if video.ndim != 4 or video.shape[-1] != 3 or video.dtype != np.uint8 or not len(video):
         raise SessionError(f"{where}: the video from {source} must be uint8 (T, H, W, 3) with "
                            f"T >= 1, got {video.dtype} {video.shape}")
