@@ -24,8 +24,9 @@ demos:                        # stage `demos`: scripted privileged demonstrator
   tasks: null                 # task indices per suite; null = all 10
   robots:                     # who executes every task; role = how pairing uses the episodes
     - {robot: Panda, role: agent, episodes_per_task: 2}    # the agent (actions are trained on)
-    - {robot: UR5e, role: expert, episodes_per_task: 1,    # cross-embodiment expert videos,
-       first_init_state: 25}  # from init states 25.. so eval trials 0..24 all have one
+    - {robot: UR5e, role: expert, episodes_per_task: 2,    # cross-embodiment expert videos
+       first_init_state: 0}   # the Panda's scenes (inits 0, 1): lat_eval compares the two
+                              # robots in the same scene; eval trial 0 gets init 1's video
   max_attempts_per_task: 3    # per robot and task (a failing libero_10 task costs 3 x 600 steps)
   max_steps: 400              # step limit of one attempt (after settling)
   long_max_steps: 600         # the same for libero_10 (long-horizon)
@@ -193,7 +194,7 @@ eval:                         # stage `eval_libero`: the LIBERO protocol (see DE
   suites: [libero_object]     # the tiny data's suite (demos.suites); the paper file has all four
   tasks: null                 # per suite, e.g. {libero_object: [0, 4]}; null = all 10 (8 seen, 2 unseen)
   trials_per_task: 2          # trial i starts from init_states[i] (paper: 50); its expert video
-                              # is never recorded from init i (demos: UR5e from init 25 on)
+                              # is never recorded from init i (both robots record inits 0 and 1)
   conditions: [full]          # full | no_video | no_language (the policy gets None for it)
   expert_embodiments: [Panda, UR5e]   # whose video is the expert video (UR5e: cross-embodiment)
   expert_camera: agentview
