@@ -579,18 +579,24 @@ def params_path_from_env(path: str | os.PathLike | None = None) -> Path:
     return Path(path or os.environ.get("VIVLA_PARAMS", DEFAULT_PARAMS_FILE))
 
 
-def load_params(path: str | os.PathLike | None = None, overrides: list[str] = ()) -> Params:
-    """Read and validate a params file (default ``$VIVLA_PARAMS`` or ``params.yaml``)."""
-    path = params_path_from_env(path)
+def read_yaml_mapping(path: str | os.PathLike, what: str = "params file") -> dict[str, Any]:
+    """A YAML file whose top level is a mapping (an empty file is {}); errors name the file."""
+    path = Path(path)
     if not path.exists():
-        raise ParamsError(f"{path}: params file not found")
+        raise ParamsError(f"{path}: {what} not found")
     try:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as err:
         raise ParamsError(f"{path}: not valid YAML: {err}") from None
     if data is not None and not isinstance(data, dict):
         raise ParamsError(f"{path}: top level must be a mapping, got {type(data).__name__}")
-    return parse_params(apply_overrides(data or {}, list(overrides)), str(path))
+    return data or {}
+
+
+def load_params(path: str | os.PathLike | None = None, overrides: list[str] = ()) -> Params:
+    """Read and validate a params file (default ``$VIVLA_PARAMS`` or ``params.yaml``)."""
+    path = params_path_from_env(path)
+    return parse_params(apply_overrides(read_yaml_mapping(path), list(overrides)), str(path))
 
 
 def params_hash(section: BaseModel | dict[str, Any]) -> str:

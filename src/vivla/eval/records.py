@@ -21,8 +21,22 @@ from vivla.eval.runner import TrialResult
 STATUSES = ("success", "failure", "error", "skipped")
 
 
+class TrialStatus:
+    """What a record's ``status`` says; shared by the LIBERO and the real-robot records."""
+
+    status: str
+
+    @property
+    def success(self) -> bool:
+        return self.status == "success"
+
+    @property
+    def ran(self) -> bool:
+        return self.status != "skipped"
+
+
 @dataclass
-class TrialRecord:
+class TrialRecord(TrialStatus):
     key: str
     suite: str
     task_index: int
@@ -43,14 +57,6 @@ class TrialRecord:
     instruction: str = ""
     final_state: list[float] = field(default_factory=list)
     video: str = ""
-
-    @property
-    def success(self) -> bool:
-        return self.status == "success"
-
-    @property
-    def ran(self) -> bool:
-        return self.status != "skipped"
 
     @classmethod
     def of(cls, trial: Trial, status: str, steps: int = 0, reason: str = "",

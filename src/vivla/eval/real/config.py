@@ -8,10 +8,8 @@ bad values stop the session before the robot moves, naming the file and the fiel
 from __future__ import annotations
 
 import os
-from pathlib import Path
 from typing import Annotated, Literal
 
-import yaml
 from pydantic import Field, ValidationError, field_validator, model_validator
 
 from vivla.config import (
@@ -24,6 +22,7 @@ from vivla.config import (
     Suite,
     TrackingParams,
     format_validation_error,
+    read_yaml_mapping,
 )
 
 # The backends a session can drive; a hardware driver adds its name here and in
@@ -159,15 +158,7 @@ class RealRobotParams(StrictModel):
 
 def load_session(path: str | os.PathLike) -> RealRobotParams:
     """Read and validate a session file; errors name the file and every bad field."""
-    path = Path(path)
-    if not path.exists():
-        raise ParamsError(f"{path}: session file not found")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as err:
-        raise ParamsError(f"{path}: not valid YAML: {err}") from None
-    if not isinstance(data, dict):
-        raise ParamsError(f"{path}: top level must be a mapping, got {type(data).__name__}")
+    data = read_yaml_mapping(path, "session file")
     try:
         return RealRobotParams.model_validate(data)
     except ValidationError as err:

@@ -33,7 +33,7 @@ from vivla.eval.protocol import trial_seed
 from vivla.eval.real.config import RealRobotParams, RealTaskParams
 from vivla.eval.real.robot import RobotError
 from vivla.eval.real.safety import Clock, RateLoop, SafeRobot, UnsafeActionError, WallClock
-from vivla.eval.records import STATUSES, TrialRecords
+from vivla.eval.records import STATUSES, TrialRecords, TrialStatus
 
 ROLLOUTS = "rollouts"   # the session's episode store, inside its output folder
 SLOT = 0                # one robot: one policy slot
@@ -62,7 +62,7 @@ class RealTrial:
 
 
 @dataclass
-class RealTrialRecord:
+class RealTrialRecord(TrialStatus):
     key: str
     task: str
     split: str
@@ -85,14 +85,6 @@ class RealTrialRecord:
     def __post_init__(self) -> None:
         if self.status not in STATUSES:
             raise ValueError(f"status must be one of {STATUSES}, got {self.status!r}")
-
-    @property
-    def success(self) -> bool:
-        return self.status == "success"
-
-    @property
-    def ran(self) -> bool:
-        return self.status != "skipped"
 
     def outcome(self) -> dict[str, Any]:
         """Everything but wall-clock timing: what a resumed and a full session must agree on."""
