@@ -23,11 +23,12 @@ demos:                        # stage `demos`: scripted privileged demonstrator
   suites: [libero_object]
   tasks: null                 # task indices per suite; null = all 10
   robots:                     # who executes every task; role = how pairing uses the episodes
-    - {robot: Panda, role: agent, episodes_per_task: 2}    # the agent (actions are trained on)
+    - {robot: Panda, role: agent, episodes_per_task: 3}    # the agent (actions are trained on);
+                              # init 2 (3 if 2 failed) is held out of training
     - {robot: UR5e, role: expert, episodes_per_task: 2,    # cross-embodiment expert videos
        first_init_state: 0}   # the Panda's scenes (inits 0, 1): lat_eval compares the two
                               # robots in the same scene; eval trial 0 gets init 1's video
-  max_attempts_per_task: 3    # per robot and task (a failing libero_10 task costs 3 x 600 steps)
+  max_attempts_per_task: 4    # per robot and task (a failing libero_10 task costs 4 x 600 steps)
   max_steps: 400              # step limit of one attempt (after settling)
   long_max_steps: 600         # the same for libero_10 (long-horizon)
   post_success_steps: 30      # keep recording after success (release, retreat)
@@ -130,6 +131,9 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
   labels: data/lat_labels     # latent codes of every episode (lat_label)
   image_key: observation.images.agentview
   fps: 20.0
+  holdout_init_states: [2, 3]   # these agent scenes never train: policy_eval scores them
+  random_shift_px: 0          # training augmentation of the agent observation (paper: 0)
+  state_key: observation.state
   model:                      # ViVLAConfig; a small random Qwen2.5-VL (same class as the paper's)
     backbone: null            # null = TINY_BACKBONE (text 128 x 3 layers, vision 64 x 2)
     backbone_path: null       # pretrained Qwen2.5-VL folder at the paper scale

@@ -25,6 +25,7 @@ Suite = Literal["libero_spatial", "libero_object", "libero_goal", "libero_10"]
 Robot = Literal["Panda", "UR5e"]
 Camera = Literal["agentview", "robot0_eye_in_hand"]
 PosInt = Annotated[int, Field(ge=1)]
+NonNegInt = Annotated[int, Field(ge=0)]
 NonNegFloat = Annotated[float, Field(ge=0.0)]
 
 DEFAULT_PARAMS_FILE = "params.yaml"
@@ -309,6 +310,11 @@ class PolicyModelParams(StrictModel):
     action_chunk: PosInt = 8
     action_decoder_hidden: PosInt = 128
     action_decoder_heads: PosInt = 4
+    action_decoder_context: Literal["act", "act_and_observation"] = Field(
+        default="act", description="What the action decoder pools: the ACT states (the paper) or "
+        "those and the agent observation's final visual states.")
+    state_dim: NonNegInt = Field(default=0, description="Proprioceptive state given to the action "
+                                 "decoder (0: none, the paper; LIBERO's state has 8).")
     decoding: Literal["parallel", "autoregressive"] = "parallel"
     temporal_mask_max: Annotated[float, Field(ge=0, lt=1)] = 0.5
     spatial_mask_max: Annotated[float, Field(ge=0, lt=1)] = 0.5
@@ -337,6 +343,11 @@ class PolicyTrainParams(StrictModel):
         "batch is accumulated over micro-batches of this size (null: the whole share at once). "
         "The gradient equals the whole batch's.")
     lr: Annotated[float, Field(gt=0)] = 3e-4
+    warmup_steps: NonNegInt = Field(default=0, description="Linear learning-rate warm-up from 0.")
+    lr_schedule: Literal["constant", "cosine"] = Field(
+        default="constant", description="After warm-up: constant, or cosine decay to "
+        "min_lr_ratio x lr at the last step.")
+    min_lr_ratio: Annotated[float, Field(ge=0, le=1)] = 0.1
     weight_decay: NonNegFloat = 0.0
     grad_clip: Annotated[float, Field(gt=0)] = 1.0
     checkpoint_every: PosInt = 100
@@ -360,8 +371,11 @@ class PosttrainParams(PolicyTrainParams):
 
 
 class PolicyEvalParams(StrictModel):
-    samples: PosInt = Field(default=64, description="Held-out unseen-task samples per condition.")
+    samples: PosInt = Field(default=64, description="Held-out samples per split and condition.")
     seed: int = 1
+    learned_ratio: Annotated[float, Field(gt=0, le=1)] = Field(
+        default=0.8, description="A model 'learned' when its held-out action L1 is below this "
+        "fraction of the median-action baseline's.")
 
 
 class PolicyParams(StrictModel):
@@ -372,6 +386,14 @@ class PolicyParams(StrictModel):
     image_key: str = "observation.images.agentview"
     fps: Annotated[float, Field(gt=0)] = Field(default=20.0, description="Frame rate of the stores.")
     model: PolicyModelParams = PolicyModelParams()
+    holdout_init_states: list[NonNegInt] = Field(
+        default=[], description="Agent episodes of seen tasks that start from these LIBERO init "
+        "states never train: policy_eval scores them (new scenes of seen tasks).")
+    random_shift_px: NonNegInt = Field(
+        default=0, description="Training augmentation: the agent observation shifted by up to "
+        "this many pixels (replicate-padded crop; 0: off, the paper).")
+    state_key: str = Field(default="observation.state", description="Proprioceptive state "
+                           "column of the stores (read when model.state_dim > 0).")
     mix: PolicyMixParams = PolicyMixParams()
     pretrain: PolicyTrainParams = PolicyTrainParams()
     posttrain: PosttrainParams = PosttrainParams()
@@ -407,6 +429,11 @@ class EvalPolicyParams(StrictModel):
     chunk_size: PosInt = Field(
         default=1, description="Actions per call for the scripted and random policies "
         "(a vivla policy returns its own chunks).")
+    actions_per_call: PosInt | None = Field(
+        default=None, description="vivla: actions of each predicted chunk executed before "
+        "re-planning (receding horizon); null = the whole chunk (open loop).")
+    binarize_gripper: bool = Field(
+        default=True, description="vivla: gripper command executed as -1 / +1 (its sign).")
 
 
 class EvalParams(StrictModel):
@@ -487,7 +514,7 @@ class TrackingParams(StrictModel):
 class Params(StrictModel):
     """The whole ``params.yaml``: one section per stage plus shared settings."""
 
-    scale: Literal["tiny", "paper"] = "tiny"
+    scale: Literal["tiny", "cpu", "paper"] = "tiny"
     seed: int = 0
     torch_threads: Annotated[int, Field(ge=0)] = Field(
         default=0, description="torch intra-op threads for every stage; 0 = torch's default.")

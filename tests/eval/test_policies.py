@@ -32,10 +32,11 @@ def test_factory_builds_each_kind(tmp_path, monkeypatch):
     assert scripted.chunk_size == 2
     (tmp_path / "models/vivla").mkdir(parents=True)
     seen = []
-    monkeypatch.setattr(vivla.policy, "load_policy", lambda path: seen.append(path) or "loaded",
-                        raising=False)
-    assert make_policy(EvalPolicyParams(kind="vivla", model="models/vivla"), tmp_path) == "loaded"
-    assert seen == [tmp_path / "models/vivla"]
+    monkeypatch.setattr(vivla.policy, "load_policy",
+                        lambda path, **kw: seen.append((path, kw)) or "loaded", raising=False)
+    p = EvalPolicyParams(kind="vivla", model="models/vivla", actions_per_call=3, binarize_gripper=False)
+    assert make_policy(p, tmp_path) == "loaded"
+    assert seen == [(tmp_path / "models/vivla", {"actions_per_call": 3, "binarize_gripper": False})]
 
 
 def test_vivla_kind_errors_name_the_field(tmp_path, monkeypatch):

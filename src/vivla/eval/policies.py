@@ -92,7 +92,7 @@ def make_policy(p: EvalPolicyParams, root: Path, seed: int = 0):
     if load is None:
         raise PolicyLoadError("eval.policy.kind 'vivla' needs vivla.policy.load_policy(path) -> "
                               "BatchPolicy, which this checkout does not define")
-    return load(folder)
+    return load(folder, actions_per_call=p.actions_per_call, binarize_gripper=p.binarize_gripper)
 
 
 def policy_fingerprint(p: EvalPolicyParams, root: Path) -> str:

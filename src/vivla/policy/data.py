@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 
 from vivla.data import schema
-from vivla.data.pairs import PAIRS_FILE
+from vivla.data.pairs import EPISODES_FILE, PAIRS_FILE
 from vivla.data.store import EpisodeStore
 from vivla.latent.label import read_labels
 from vivla.models.vivla.configuration_vivla import ViVLAConfig
@@ -50,7 +50,11 @@ class PairDataset:
 
     def __init__(self, root: Path, pairs_dir: str, labels_dir: str, config: ViVLAConfig,
                  image_key: str, horizon: int, fps: float, split: str = "seen",
-                 agent_embodiments: list[str] | None = None):
+                 agent_embodiments: list[str] | None = None,
+                 holdout_init_states: list[int] | None = None, holdout: bool = False,
+                 state_key: str = schema.STATE_KEY, random_shift_px: int = 0):
+        """``holdout_init_states``: agent episodes starting from these init states are left
+        out (``holdout=False``, training) or are the only ones kept (``holdout=True``)."""
         path = root / pairs_dir / PAIRS_FILE
         if not path.exists():
             raise FileNotFoundError(f"{path}: missing; run the `pairs` stage first")
@@ -58,12 +62,22 @@ class PairDataset:
         pairs = pairs[pairs.split == split]
         if agent_embodiments:
             pairs = pairs[pairs.agent_embodiment.isin(agent_embodiments)]
+        if holdout_init_states or holdout:
+            episodes = pd.read_parquet(root / pairs_dir / EPISODES_FILE)
+            init = episodes.init_state_index.to_numpy()[pairs.agent_row.to_numpy()]
+            held = np.isin(init, holdout_init_states or [])
+            pairs = pairs[held if holdout else ~held]
+        what = (f"{split!r} pairs" + (f" with agent embodiment in {agent_embodiments}"
+                                      if agent_embodiments else "")
+                + (f" whose agent starts from init states {holdout_init_states}" if holdout else
+                   f" outside init states {holdout_init_states}" if holdout_init_states else ""))
         if pairs.empty:
-            raise ValueError(f"{path}: no {split!r} pairs"
-                             + (f" with agent embodiment in {agent_embodiments}" if agent_embodiments else ""))
+            raise ValueError(f"{path}: no {what}")
+        self.description = what
         self.pairs = pairs.reset_index(drop=True)
         self.root, self.config, self.image_key = root, config, image_key
         self.horizon, self.fps = horizon, fps
+        self.state_key, self.random_shift_px = state_key, random_shift_px
         self.labels = read_labels(root / labels_dir)
         self.stores: dict[str, EpisodeStore] = {}
         self._instructions: dict[tuple[str, int], str] = {}
@@ -97,6 +111,16 @@ class PairDataset:
         anchors = np.linspace(0, len(codes) - 1, self.config.video_latents).round().astype(int)
         return frames, idx / self.fps, codes[anchors]
 
+    def agent_state(self, store: str, ep: int, t: int) -> np.ndarray | None:
+        """The proprioceptive state at frame t (robot units), if the model reads one."""
+        if not self.config.state_dim:
+            return None
+        state = self.store(store).read_vectors(ep, self.state_key, [t])[0]
+        if state.shape != (self.config.state_dim,):
+            raise ValueError(f"{self.root / store}: {self.state_key!r} has {state.shape[0]} values, "
+                             f"the model's state_dim is {self.config.state_dim}")
+        return state
+
     def agent_step(self, store: str, ep: int, t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(observation, agent codes (agent_latents, l_z), actions (chunk, 7) raw, mask)."""
         c = self.config
@@ -118,6 +142,8 @@ class PairDataset:
         n_codes = len(self.labels[(a_store, a_ep)])
         t = int(rng.integers(n_codes))
         obs, agent_codes, actions, mask = self.agent_step(a_store, a_ep, t)
+        if self.random_shift_px:
+            obs = random_shift(obs, self.random_shift_px, rng)
         video = times = expert_codes = None
         if kind != "no_video":
             video, times, expert_codes = self.expert_video(row.expert_store, int(row.expert_episode))
@@ -130,18 +156,35 @@ class PairDataset:
                             video=video, video_times=times, kind=kind, expert_codes=expert_codes,
                             agent_codes=agent_codes,
                             actions=(actions - action_mean) / action_std, action_mask=mask,
-                            insert_group=insert)
+                            insert_group=insert, state=self.agent_state(a_store, a_ep, t))
+
+    def agent_episodes(self) -> list[tuple[str, int]]:
+        return sorted({(s, int(e)) for s, e in zip(self.pairs.agent_store, self.pairs.agent_episode,
+                                                  strict=True)})
+
+    def vector_stats(self, key: str = schema.ACTION_KEY) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and std of a vector column (actions, gripper included) over the agent episodes."""
+        vals = np.concatenate([self.store(s).read_vectors(e, key) for s, e in self.agent_episodes()])
+        return vals.mean(0), np.maximum(vals.std(0), 1e-3)
 
     def action_stats(self) -> tuple[np.ndarray, np.ndarray]:
-        """Mean and std of the agents' actions (gripper included), over the split's agent episodes."""
-        eps = sorted(set(zip(self.pairs.agent_store, self.pairs.agent_episode, strict=True)))
-        acts = np.concatenate([self.store(s).read_vectors(int(e), schema.ACTION_KEY) for s, e in eps])
-        return acts.mean(0), np.maximum(acts.std(0), 1e-3)
+        return self.vector_stats(schema.ACTION_KEY)
+
+    def state_stats(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.vector_stats(self.state_key)
 
     def instructions(self) -> list[str]:
         eps = set(zip(self.pairs.agent_store, self.pairs.agent_episode, strict=True)) | \
             set(zip(self.pairs.expert_store, self.pairs.expert_episode, strict=True))
         return sorted({self.instruction(s, int(e)) for s, e in eps})
+
+
+def random_shift(frame: np.ndarray, pad: int, rng: np.random.Generator) -> np.ndarray:
+    """The frame moved by up to ``pad`` px each way (edge-replicated), DrQ's augmentation."""
+    h, w = frame.shape[:2]
+    padded = np.pad(frame, ((pad, pad), (pad, pad), (0, 0)), mode="edge")
+    dy, dx = rng.integers(0, 2 * pad + 1, size=2)
+    return padded[dy: dy + h, dx: dx + w]
 
 
 def step_rng(seed: int, step: int, item: int) -> np.random.Generator:

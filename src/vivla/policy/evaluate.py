@@ -41,7 +41,8 @@ def score(model: ViVLAForActionPrediction, builder: SequenceBuilder, samples: li
                 hit = (pred == e.code_targets[s: s + n]).float().tolist()
                 (agent_hits if k == len(lacts) - 1 else expert_hits).extend(hit)
             act = hidden[i, e.act_positions][None]
-            pred = model.decode_actions(act, normalised=True)[0].numpy()
+            obs = model.observation_states(hidden[i][None], batch["input_ids"][i][None])
+            pred = model.decode_actions(act, None, obs, e.state[None], normalised=True)[0].numpy()
             m = e.action_mask.numpy() > 0
             err = np.abs(pred - e.actions.numpy())[m]
             l1_norm.append(err.mean())

@@ -4,6 +4,11 @@ The expert video and the instruction are fixed for an episode, so ``reset``
 encodes the video prefix once (its key/value cache) and every ``act`` runs only
 the observation, the instruction and the answer on top of it; episodes with the
 same prefix layout are batched into one forward.
+
+Execution follows LIBERO peers (ACT, OpenVLA-OFT): of each predicted chunk only
+the first ``actions_per_call`` actions run before the policy re-plans (receding
+horizon), and the gripper command is binarised to -1 / +1 (the demonstrations'
+gripper is binary; a regressed value near 0 would half-close it).
 """
 
 from __future__ import annotations
@@ -23,7 +28,14 @@ DEFAULT_CAMERA = "agentview"
 
 class ViVLAPolicy:
     def __init__(self, model: ViVLAForActionPrediction, tokenizer, fps: float = 20.0,
-                 camera: str = DEFAULT_CAMERA):
+                 camera: str = DEFAULT_CAMERA, actions_per_call: int | None = None,
+                 binarize_gripper: bool = True):
+        chunk = model.config.action_chunk
+        if actions_per_call is not None and not 1 <= actions_per_call <= chunk:
+            raise ValueError(f"actions_per_call must be in [1, {chunk}] (the model's action_chunk), "
+                             f"got {actions_per_call}")
+        self.actions_per_call = actions_per_call or chunk
+        self.binarize_gripper = binarize_gripper
         self.model = model.eval()
         self.builder = SequenceBuilder(model.config, tokenizer)
         self.fps, self.camera = fps, camera
@@ -47,6 +59,20 @@ class ViVLAPolicy:
         with torch.no_grad():
             self._episodes[slot] = (encode_prefix(self.model, self.builder, video, times), instruction)
 
+    def _state(self, observation: Observation) -> np.ndarray | None:
+        if not self.model.config.state_dim:
+            return None
+        if "state" not in observation:
+            raise KeyError("the policy reads the proprioceptive state; the observation has none")
+        return np.asarray(observation["state"], dtype=np.float32)
+
+    def _execute(self, chunk: np.ndarray) -> np.ndarray:
+        """The part of a predicted chunk that runs before re-planning, gripper binarised."""
+        chunk = np.array(chunk[: self.actions_per_call], dtype=np.float32)
+        if self.binarize_gripper:
+            chunk[:, -1] = np.where(chunk[:, -1] >= 0.0, 1.0, -1.0)
+        return chunk
+
     def _frame(self, observation: Observation) -> np.ndarray:
         images = observation["images"] if "images" in observation else observation
         if self.camera not in images:
@@ -66,15 +92,17 @@ class ViVLAPolicy:
             prefixes = [self._episodes[s][0] for s in slots]
             if self.model.config.decoding == "autoregressive":
                 results = [token_by_token(self.model, self.builder, p, self._frame(observations[s]),
-                                          self._episodes[s][1]) for s, p in zip(slots, prefixes, strict=True)]
+                                          self._episodes[s][1], self._state(observations[s]))
+                           for s, p in zip(slots, prefixes, strict=True)]
                 actions = [r.actions[0] for r in results]
             else:
                 r = parallel_decode(self.model, self.builder, prefixes,
                                     [self._frame(observations[s]) for s in slots],
-                                    [self._episodes[s][1] for s in slots])
+                                    [self._episodes[s][1] for s in slots],
+                                    [self._state(observations[s]) for s in slots])
                 self.last_output = r
                 actions = list(r.actions)
-            out.update(dict(zip(slots, actions, strict=True)))
+            out.update({s: self._execute(a) for s, a in zip(slots, actions, strict=True)})
         return out
 
 

@@ -16,6 +16,7 @@ post-training writes both the adapter (``adapter/``) and the merged model
 from __future__ import annotations
 
 import json
+import math
 import shutil
 from contextlib import nullcontext
 from pathlib import Path
@@ -64,11 +65,29 @@ def policy_config(policy: PolicyParams, labels: dict[str, Any]) -> ViVLAConfig:
 
 
 def dataset(params: Params, root: Path, config: ViVLAConfig, split: str = "seen",
-            agent_embodiments: list[str] | None = None) -> PairDataset:
+            agent_embodiments: list[str] | None = None, holdout: bool = False,
+            augment: bool = False) -> PairDataset:
+    """Pairs of a split; seen pairs whose agent starts from ``policy.holdout_init_states`` are
+    left out (training) or the only ones (``holdout``: held-out scenes of seen tasks)."""
     p = params.policy
     horizon = label_info(root, p.labels)["horizon"]
+    held = p.holdout_init_states if split == "seen" else None
     return PairDataset(root, p.pairs, p.labels, config, p.image_key, horizon, p.fps,
-                       split=split, agent_embodiments=agent_embodiments)
+                       split=split, agent_embodiments=agent_embodiments,
+                       holdout_init_states=held, holdout=holdout and bool(held),
+                       state_key=p.state_key, random_shift_px=p.random_shift_px if augment else 0)
+
+
+def learning_rate(train: PolicyTrainParams, step: int) -> float:
+    """The learning rate of optimizer step ``step`` (0-based): warm-up, then the schedule."""
+    if step < train.warmup_steps:
+        return train.lr * (step + 1) / train.warmup_steps
+    if train.lr_schedule == "constant":
+        return train.lr
+    span = max(train.steps - train.warmup_steps - 1, 1)
+    progress = min((step - train.warmup_steps) / span, 1.0)
+    cosine = 0.5 * (1.0 + math.cos(math.pi * progress))
+    return train.lr * (train.min_lr_ratio + (1.0 - train.min_lr_ratio) * cosine)
 
 
 class PolicyTrainer:
@@ -119,6 +138,9 @@ class PolicyTrainer:
                    "action_l1": self.core.config.action_loss_weight}
         accuracy_of = {"code_accuracy": "code_loss", "structure_accuracy": "structure_loss"}
         self.ddp.train()
+        lr = learning_rate(self.train, self.step)
+        for group in self.opt.param_groups:
+            group["lr"] = lr
         self.opt.zero_grad(set_to_none=True)
         logged: dict[str, float] = {}
         for i, (chunk, count) in enumerate(zip(chunks, counts, strict=True)):
@@ -137,6 +159,7 @@ class PolicyTrainer:
                 if k in out:
                     logged[k] = logged.get(k, 0.0) + share[term] * float(out[k].detach())
         logged["loss"] = sum(weights[k] * logged[k] for k in weights)
+        logged["lr"] = lr
         if self.accelerator.sync_gradients:
             self.accelerator.clip_grad_norm_(self.ddp.parameters(), self.train.grad_clip)
         self.opt.step()
@@ -177,19 +200,22 @@ def _write_info(folder: Path, info: dict[str, Any]) -> None:
 def run_pretrain(params: Params, root: Path, tracker=None) -> dict[str, Any]:
     policy = params.policy
     base = policy_config(policy, label_info(root, policy.labels))
-    data = dataset(params, root, base)
+    data = dataset(params, root, base, augment=True)
     tokenizer = (load_tokenizer(policy.model.tokenizer_path) if policy.model.tokenizer_path
                  else build_tiny_tokenizer(data.instructions(), policy.model.tokenizer_vocab))
     torch.manual_seed(policy.seed)
     model = build_policy(base, tokenizer, policy.model.backbone_path)
     model.set_action_stats(*data.action_stats())
+    if base.state_dim:
+        model.set_state_stats(*data.state_stats())
     builder = SequenceBuilder(model.config, tokenizer)
     out = root / policy.pretrain.output
     mix = SampleMix(**policy.mix.model_dump())
     fp = _fingerprint("pretrain", model.config, policy, policy.pretrain)
     trainer = PolicyTrainer(model, builder, data, mix, policy.pretrain, policy.seed, fp)
     summary = train_loop("pretrain", trainer, out.parent / f".{out.name}.checkpoint", tracker)
-    summary.update({"train_pairs": len(data), "parameters": sum(p.numel() for p in model.parameters()),
+    summary.update({"train_pairs": len(data), "train_data": data.description,
+                    "train_agent_episodes": len(data.agent_episodes()), "parameters": sum(p.numel() for p in model.parameters()),
                     "agent_embodiments": sorted(data.pairs.agent_embodiment.unique()),
                     "expert_embodiments": sorted(data.pairs.expert_embodiment.unique())})
     if trainer.accelerator.is_main_process:
@@ -222,8 +248,10 @@ def run_posttrain(params: Params, root: Path, tracker=None) -> dict[str, Any]:
         raise FileNotFoundError(f"{source}: no pretrained policy; run `pretrain` first")
     model = ViVLAForActionPrediction.from_pretrained(source)
     tokenizer = load_tokenizer(source)
-    data = dataset(params, root, model.config, agent_embodiments=[post.robot])
+    data = dataset(params, root, model.config, agent_embodiments=[post.robot], augment=True)
     model.set_action_stats(*data.action_stats())
+    if model.config.state_dim:
+        model.set_state_stats(*data.state_stats())
     torch.manual_seed(policy.seed)
     peft_model = get_peft_model(model, lora_config(policy))
     builder = SequenceBuilder(model.config, tokenizer)
@@ -236,7 +264,8 @@ def run_posttrain(params: Params, root: Path, tracker=None) -> dict[str, Any]:
     trainer = PolicyTrainer(peft_model, builder, data, mix, post, policy.seed + 1, fp)
     summary = train_loop("posttrain", trainer, out.parent / f".{out.name}.checkpoint", tracker)
     trainable = sum(p.numel() for p in peft_model.parameters() if p.requires_grad)
-    summary.update({"train_pairs": len(data), "robot": post.robot, "trainable_parameters": trainable,
+    summary.update({"train_pairs": len(data), "train_data": data.description,
+                    "train_agent_episodes": len(data.agent_episodes()), "robot": post.robot, "trainable_parameters": trainable,
                     "parameters": sum(p.numel() for p in peft_model.parameters())})
     if trainer.accelerator.is_main_process:
         with atomic_directory(out) as tmp:

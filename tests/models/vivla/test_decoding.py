@@ -12,6 +12,8 @@ def _reference(model, builder, sample):
     e = builder.encode(sample, None)
     ids, pos = e.input_ids, e.position_ids
     codes, acts = [], None
+    full, _ = model.hidden_states(ids[None], pos[:, None], None, e.vision)
+    obs = model.observation_states(full, ids[None])
     for kind, start, n in e.blocks:
         if kind == "lact":
             block = []
@@ -26,7 +28,7 @@ def _reference(model, builder, sample):
                 end = start + i + 2
                 h, _ = model.hidden_states(ids[None, :end], pos[:, None, :end], None, e.vision)
                 states.append(h[0, -1])
-            acts = model.decode_actions(torch.stack(states)[None])[0]
+            acts = model.decode_actions(torch.stack(states)[None], None, obs)[0]
     return codes, acts
 
 
@@ -95,7 +97,7 @@ def test_cached_prefix_equals_recomputing_the_whole_sequence():
     lay, vision, _ = _step_layout(builder, prefix, s.observation, s.instruction,
                                   [c.video_latents * c.num_latent_tokens, c.num_latent_tokens,
                                    c.num_action_queries])
-    step = _forward_steps(model, [prefix], [lay], [vision])
+    step, _ = _forward_steps(model, [prefix], [lay], [vision])
     # the parallel layout's step part is the encoded sequence after the prefix, minus the end token
     torch.testing.assert_close(step[0], full[0, prefix.length: len(e) - 1], rtol=1e-4, atol=1e-5)
     assert lay.ids == e.input_ids[prefix.length: len(e) - 1].tolist()

@@ -7,6 +7,7 @@ from typing import Any
 from transformers import PretrainedConfig
 
 DECODING_MODES = ("parallel", "autoregressive")
+DECODER_CONTEXTS = ("act", "act_and_observation")
 
 # A small random Qwen2.5-VL: the tiny scale (2-core CPU). Same class as the paper's 3B/7B.
 TINY_BACKBONE: dict[str, Any] = {
@@ -46,7 +47,14 @@ class ViVLAConfig(PretrainedConfig):
         action_chunk (`int`, 8): robot actions predicted per step; action_dim (`int`, 7).
         action_decoder_hidden (`int`, 128), action_decoder_heads (`int`, 4): the
             attention-pooling decoder.
-        action_mean, action_std (`list[float]`): normalisation of actions (from the data).
+        action_decoder_context (`str`, "act"): what the action decoder pools: the ACT hidden
+            states only ["act", the paper], or those and the final hidden states of the agent
+            observation's visual tokens ("act_and_observation"; a small random backbone's
+            ACT states barely vary with the input, see README "cpu scale").
+        state_dim (`int`, 0): size of the proprioceptive state given to the action decoder
+            as one more pooled token (0: none [the paper]; LIBERO's is 8).
+        action_mean, action_std (`list[float]`): normalisation of actions (from the data);
+            state_mean, state_std: the same for the state.
         decoding (`str`, "parallel"): "parallel" (query tokens, one forward per block) or
             "autoregressive" (teacher forcing in training, token by token at inference).
         temporal_mask_max, spatial_mask_max (`float`, 0.5): masking ratios are drawn
@@ -62,14 +70,21 @@ class ViVLAConfig(PretrainedConfig):
                  max_video_groups: int = 16, video_frames: int = 16, image_size: int = 112,
                  video_latents: int = 8, agent_latents: int = 1, num_action_queries: int = 4,
                  action_chunk: int = 8, action_dim: int = 7, action_decoder_hidden: int = 128,
-                 action_decoder_heads: int = 4, action_mean: list[float] | None = None,
-                 action_std: list[float] | None = None, decoding: str = "parallel",
+                 action_decoder_heads: int = 4, action_decoder_context: str = "act",
+                 state_dim: int = 0, action_mean: list[float] | None = None,
+                 action_std: list[float] | None = None, state_mean: list[float] | None = None,
+                 state_std: list[float] | None = None, decoding: str = "parallel",
                  temporal_mask_max: float = 0.5, spatial_mask_max: float = 0.5,
                  code_loss_weight: float = 1.0, structure_loss_weight: float = 1.0,
                  action_loss_weight: float = 1.0, token_ids: dict[str, Any] | None = None,
                  **kwargs: Any):
         if decoding not in DECODING_MODES:
             raise ValueError(f"decoding must be one of {DECODING_MODES}, got {decoding!r}")
+        if action_decoder_context not in DECODER_CONTEXTS:
+            raise ValueError(f"action_decoder_context must be one of {DECODER_CONTEXTS}, "
+                             f"got {action_decoder_context!r}")
+        if state_dim < 0:
+            raise ValueError(f"state_dim must be >= 0, got {state_dim}")
         if video_frames % 2 or video_frames < 2:
             raise ValueError(f"video_frames must be even (temporal patches of 2), got {video_frames}")
         if image_size % 28:
@@ -98,8 +113,12 @@ class ViVLAConfig(PretrainedConfig):
         self.action_dim = action_dim
         self.action_decoder_hidden = action_decoder_hidden
         self.action_decoder_heads = action_decoder_heads
+        self.action_decoder_context = action_decoder_context
+        self.state_dim = state_dim
         self.action_mean = list(action_mean) if action_mean is not None else [0.0] * action_dim
         self.action_std = list(action_std) if action_std is not None else [1.0] * action_dim
+        self.state_mean = list(state_mean) if state_mean is not None else [0.0] * state_dim
+        self.state_std = list(state_std) if state_std is not None else [1.0] * state_dim
         self.decoding = decoding
         self.temporal_mask_max = temporal_mask_max
         self.spatial_mask_max = spatial_mask_max
@@ -108,3 +127,10 @@ class ViVLAConfig(PretrainedConfig):
         self.action_loss_weight = action_loss_weight
         self.token_ids = dict(token_ids or {})
         super().__init__(**kwargs)
+
+    @property
+    def observation_tokens(self) -> int:
+        """Merged visual tokens of one agent observation (an image of image_size px)."""
+        vision = self.backbone.get("vision_config", {})
+        side = self.image_size // (vision.get("patch_size", 14) * vision.get("spatial_merge_size", 2))
+        return side * side

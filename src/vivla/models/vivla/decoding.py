@@ -75,8 +75,9 @@ def _step_layout(builder: SequenceBuilder, prefix: Prefix, observation: np.ndarr
 
 
 def _forward_steps(model, prefixes: list[Prefix], layouts: list[_Layout],
-                   visions: list[list[VisionItem]]) -> torch.Tensor:
-    """Hidden states (B, L, D) of the step parts, right-padded, on top of the cached prefixes."""
+                   visions: list[list[VisionItem]]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Hidden states (B, L, D) of the step parts, right-padded, on top of the cached prefixes,
+    and their token ids (B, L)."""
     n = max(len(ly) for ly in layouts)
     b = len(layouts)
     pad = model.token_ids.pad
@@ -91,7 +92,13 @@ def _forward_steps(model, prefixes: list[Prefix], layouts: list[_Layout],
     vision = [v for vs in visions for v in vs]
     hidden, _ = model.hidden_states(ids, pos, mask, vision, cache=_batched_cache(prefixes),
                                     use_cache=True)
-    return hidden
+    return hidden, ids
+
+
+def _state_row(states: list[np.ndarray | None] | None, i: int) -> torch.Tensor | None:
+    if states is None or states[i] is None:
+        return None
+    return torch.as_tensor(np.asarray(states[i], dtype=np.float32))[None]
 
 
 def _start_choice(model, hidden: torch.Tensor, kind: str) -> int:
@@ -103,8 +110,10 @@ def _start_choice(model, hidden: torch.Tensor, kind: str) -> int:
 @torch.no_grad()
 def parallel_decode(model: ViVLAForActionPrediction, builder: SequenceBuilder,
                     prefixes: list[Prefix], observations: list[np.ndarray],
-                    instructions: list[str | None]) -> StepOutput:
-    """One control step for a batch of episodes whose prefixes have equal length."""
+                    instructions: list[str | None],
+                    states: list[np.ndarray | None] | None = None) -> StepOutput:
+    """One control step for a batch of episodes whose prefixes have equal length
+    (``states``: each episode's proprioceptive state, for a model that reads one)."""
     if len({p.length for p in prefixes}) != 1 or len({p.with_video for p in prefixes}) != 1:
         raise ValueError("a batch must share the prefix layout (group episodes by condition)")
     plan = builder.answer_plan(prefixes[0].with_video)
@@ -116,8 +125,8 @@ def parallel_decode(model: ViVLAForActionPrediction, builder: SequenceBuilder,
         todo = [i for i, d in enumerate(done) if not d]
         built = [_step_layout(builder, prefixes[i], observations[i], instructions[i], sizes[i])
                  for i in todo]
-        hidden = _forward_steps(model, [prefixes[i] for i in todo], [b[0] for b in built],
-                                [b[1] for b in built])
+        hidden, ids = _forward_steps(model, [prefixes[i] for i in todo], [b[0] for b in built],
+                                     [b[1] for b in built])
         forwards += 1
         for row, i in enumerate(todo):
             _, _, blocks = built[row]
@@ -132,7 +141,9 @@ def parallel_decode(model: ViVLAForActionPrediction, builder: SequenceBuilder,
                     codes.append(model.code_logits(h[start: start + n]).argmax(-1))
                 else:
                     act = h[start + 1: start + 1 + n][None]
-                    results[i]["actions"] = model.decode_actions(act)[0]
+                    obs = model.observation_states(h[None], ids[row][None])
+                    results[i]["actions"] = model.decode_actions(act, None, obs,
+                                                                 _state_row(states, i))[0]
             else:
                 results[i]["codes"] = codes
                 results[i]["sizes"] = [n for _, _, n in blocks]
@@ -157,7 +168,8 @@ def _collect(results: list[dict], with_video: bool, forwards: int) -> StepOutput
 
 @torch.no_grad()
 def token_by_token(model: ViVLAForActionPrediction, builder: SequenceBuilder, prefix: Prefix,
-                   observation: np.ndarray, instruction: str | None) -> StepOutput:
+                   observation: np.ndarray, instruction: str | None,
+                   state: np.ndarray | None = None) -> StepOutput:
     """Decode one episode's step one token per forward (KV cache in between)."""
     ids = model.token_ids
     cache = _batched_cache([prefix])
@@ -173,10 +185,11 @@ def token_by_token(model: ViVLAForActionPrediction, builder: SequenceBuilder, pr
                                         torch.from_numpy(positions.astype(np.int64))[:, None],
                                         mask, items, cache=cache, use_cache=True)
         length += n
-        return hidden[0, -1]
+        return hidden[0]
 
     forwards = 1
-    h = run(lay.ids, np.concatenate(lay.pos, axis=1), vision)
+    prompt_hidden = run(lay.ids, np.concatenate(lay.pos, axis=1), vision)
+    h = prompt_hidden[-1]
     cursor = lay.cursor
     result: dict = {"codes": [], "sizes": []}
     autoregressive = model.config.decoding == "autoregressive"
@@ -184,7 +197,7 @@ def token_by_token(model: ViVLAForActionPrediction, builder: SequenceBuilder, pr
         n = _start_choice(model, h, kind)
         result["sizes"].append(n)
         start = (ids.start_lact if kind == "lact" else ids.start_act)[n - 1]
-        h = run([start], np.full((3, 1), cursor), [])
+        h = run([start], np.full((3, 1), cursor), [])[-1]
         cursor += 1
         forwards += 1
         codes, acts = [], []
@@ -195,7 +208,7 @@ def token_by_token(model: ViVLAForActionPrediction, builder: SequenceBuilder, pr
                 token = ids.codes[code] if autoregressive else ids.lact_query
             else:
                 token = ids.act_query
-            h = run([token], np.full((3, 1), cursor), [])
+            h = run([token], np.full((3, 1), cursor), [])[-1]
             cursor += 1
             forwards += 1
             if kind == "act":
@@ -203,5 +216,7 @@ def token_by_token(model: ViVLAForActionPrediction, builder: SequenceBuilder, pr
         if kind == "lact":
             result["codes"].append(torch.tensor(codes))
         else:
-            result["actions"] = model.decode_actions(torch.stack(acts)[None])[0]
+            obs = model.observation_states(prompt_hidden[None], torch.tensor(lay.ids)[None])
+            result["actions"] = model.decode_actions(torch.stack(acts)[None], None, obs,
+                                                     _state_row([state], 0))[0]
     return _collect([result], prefix.with_video, forwards)

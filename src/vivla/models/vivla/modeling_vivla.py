@@ -23,24 +23,54 @@ from vivla.models.vivla.vocabulary import TokenIds
 
 
 class AttentionPoolingActionDecoder(nn.Module):
-    """ACT hidden states -> one pooled embedding (learned query attention) -> MLP -> action chunk."""
+    """Context states -> one pooled embedding (learned query attention) -> MLP -> action chunk.
 
-    def __init__(self, hidden_size: int, decoder_hidden: int, heads: int, chunk: int, action_dim: int):
+    The context is the ACT hidden states (the paper), optionally with the agent observation's
+    final visual states and a projected proprioceptive state. Every context token is
+    projected, layer-normed (a backbone's states and a projected state differ in scale) and
+    tagged with a learned embedding of its slot (ACT slot i, image patch j, state), so the
+    pooling can tell them apart.
+    """
+
+    def __init__(self, hidden_size: int, decoder_hidden: int, heads: int, chunk: int,
+                 action_dim: int, max_act_tokens: int, observation_tokens: int = 0,
+                 state_dim: int = 0):
         super().__init__()
         self.chunk, self.action_dim = chunk, action_dim
         self.proj = nn.Linear(hidden_size, decoder_hidden)
+        self.input_norm = nn.LayerNorm(decoder_hidden)
+        self.act_slots = nn.Parameter(torch.randn(1, max_act_tokens, decoder_hidden) * 0.02)
+        self.observation_slots = (nn.Parameter(torch.randn(1, observation_tokens, decoder_hidden) * 0.02)
+                                  if observation_tokens else None)
+        self.state_proj = nn.Linear(state_dim, decoder_hidden) if state_dim else None
+        self.state_slot = nn.Parameter(torch.randn(1, 1, decoder_hidden) * 0.02) if state_dim else None
         self.query = nn.Parameter(torch.randn(1, 1, decoder_hidden) * 0.02)
         self.attn = nn.MultiheadAttention(decoder_hidden, heads, batch_first=True)
         self.norm = nn.LayerNorm(decoder_hidden)
         self.mlp = nn.Sequential(nn.Linear(decoder_hidden, decoder_hidden * 2), nn.GELU(),
                                  nn.Linear(decoder_hidden * 2, chunk * action_dim))
 
-    def forward(self, act_hidden: torch.Tensor, valid: torch.Tensor | None = None) -> torch.Tensor:
-        """(B, k, D) ACT states (``valid`` (B, k) bool) -> (B, chunk, action_dim)."""
-        x = self.proj(act_hidden)
-        q = self.query.expand(x.shape[0], -1, -1)
-        pooled, _ = self.attn(q, x, x, key_padding_mask=None if valid is None else ~valid,
-                              need_weights=False)
+    def forward(self, act: torch.Tensor, valid: torch.Tensor | None = None,
+                observation: torch.Tensor | None = None, state: torch.Tensor | None = None
+                ) -> torch.Tensor:
+        """ACT states (B, k, D) (``valid`` (B, k) bool), observation states (B, m, D), state
+        (B, S) normalised -> (B, chunk, action_dim)."""
+        b, k = act.shape[:2]
+        parts = [self.input_norm(self.proj(act)) + self.act_slots[:, :k]]
+        masks = [torch.ones(b, k, dtype=torch.bool, device=act.device) if valid is None else valid]
+        if self.observation_slots is not None:
+            if observation is None:
+                raise ValueError("this action decoder pools the observation's states; none given")
+            parts.append(self.input_norm(self.proj(observation)) + self.observation_slots)
+            masks.append(masks[0].new_ones(b, observation.shape[1]))
+        if self.state_proj is not None:
+            if state is None:
+                raise ValueError("this action decoder takes a proprioceptive state (state_dim > 0)")
+            parts.append(self.input_norm(self.state_proj(state.to(act.dtype)))[:, None] + self.state_slot)
+            masks.append(masks[0].new_ones(b, 1))
+        x = torch.cat(parts, 1)
+        q = self.query.expand(b, -1, -1)
+        pooled, _ = self.attn(q, x, x, key_padding_mask=~torch.cat(masks, 1), need_weights=False)
         return self.mlp(self.norm(pooled[:, 0])).view(-1, self.chunk, self.action_dim)
 
 
@@ -72,11 +102,16 @@ class ViVLAForActionPrediction(PreTrainedModel):
         super().__init__(config)
         self.backbone = Qwen2_5_VLForConditionalGeneration(Qwen2_5_VLConfig(**config.backbone))
         text = self.backbone.config.text_config
+        observation = (config.observation_tokens
+                       if config.action_decoder_context == "act_and_observation" else 0)
         self.action_decoder = AttentionPoolingActionDecoder(
             text.hidden_size, config.action_decoder_hidden, config.action_decoder_heads,
-            config.action_chunk, config.action_dim)
+            config.action_chunk, config.action_dim, config.max_parallel_tokens, observation,
+            config.state_dim)
         self.register_buffer("action_mean", torch.tensor(config.action_mean, dtype=torch.float32))
         self.register_buffer("action_std", torch.tensor(config.action_std, dtype=torch.float32))
+        self.register_buffer("state_mean", torch.tensor(config.state_mean, dtype=torch.float32))
+        self.register_buffer("state_std", torch.tensor(config.state_std, dtype=torch.float32))
         self.post_init()
 
     def _init_weights(self, module: nn.Module) -> None:
@@ -104,6 +139,12 @@ class ViVLAForActionPrediction(PreTrainedModel):
         self.action_std.copy_(torch.as_tensor(std, dtype=torch.float32).clamp_min(1e-6))
         self.config.action_mean = self.action_mean.tolist()
         self.config.action_std = self.action_std.tolist()
+
+    def set_state_stats(self, mean: torch.Tensor, std: torch.Tensor) -> None:
+        self.state_mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
+        self.state_std.copy_(torch.as_tensor(std, dtype=torch.float32).clamp_min(1e-6))
+        self.config.state_mean = self.state_mean.tolist()
+        self.config.state_std = self.state_std.tolist()
 
     # -- embedding --------------------------------------------------------------------------
     def vision_features(self, items: list[VisionItem]) -> torch.Tensor:
@@ -150,9 +191,30 @@ class ViVLAForActionPrediction(PreTrainedModel):
         w = self.backbone.lm_head.weight
         return hidden @ (w if token_ids is None else w[token_ids]).T
 
+    def observation_states(self, hidden: torch.Tensor, input_ids: torch.Tensor) -> torch.Tensor | None:
+        """Final states (B, m, D) of the agent observation's visual tokens (the only image of a
+        sequence) when the action decoder pools them, else None."""
+        if self.config.action_decoder_context == "act":
+            return None
+        is_obs = input_ids.to(hidden.device) == self.token_ids.image_pad
+        m = self.config.observation_tokens
+        counts = is_obs.sum(-1)
+        if bool((counts != m).any()):
+            raise ValueError(f"every sequence needs one agent observation of {m} visual tokens, "
+                             f"got {counts.tolist()}")
+        return hidden[is_obs].view(len(hidden), m, hidden.shape[-1])
+
     def decode_actions(self, act_hidden: torch.Tensor, valid: torch.Tensor | None = None,
+                       observation: torch.Tensor | None = None, state: torch.Tensor | None = None,
                        normalised: bool = False) -> torch.Tensor:
-        a = self.action_decoder(act_hidden, valid)
+        """Action chunks from the ACT states, the observation states (``observation_states``)
+        and the proprioceptive ``state`` (B, S) in robot units."""
+        if self.config.state_dim:
+            if state is None:
+                raise ValueError(f"this policy reads the proprioceptive state (state_dim="
+                                 f"{self.config.state_dim}); none was given")
+            state = (state.to(self.state_mean.device, torch.float32) - self.state_mean) / self.state_std
+        a = self.action_decoder(act_hidden, valid, observation, state)
         return a if normalised else a * self.action_std + self.action_mean
 
     # -- training forward -------------------------------------------------------------------
@@ -160,7 +222,8 @@ class ViVLAForActionPrediction(PreTrainedModel):
                 attention_mask: torch.Tensor, vision: list[VisionItem],
                 code_targets: torch.Tensor, struct_targets: torch.Tensor,
                 act_positions: torch.Tensor, act_valid: torch.Tensor, actions: torch.Tensor,
-                action_mask: torch.Tensor, **_: Any) -> dict[str, torch.Tensor]:
+                action_mask: torch.Tensor, state: torch.Tensor | None = None,
+                **_: Any) -> dict[str, torch.Tensor]:
         """Losses and accuracies of a collated batch (``processing_vivla.collate``)."""
         c = self.config
         hidden, _ = self.hidden_states(input_ids, position_ids, attention_mask, vision)
@@ -188,7 +251,10 @@ class ViVLAForActionPrediction(PreTrainedModel):
         if rows.any():
             act_hidden = torch.gather(hidden, 1, act_positions.to(dev).unsqueeze(-1).expand(
                 -1, -1, hidden.shape[-1]))
-            pred = self.decode_actions(act_hidden[rows], act_valid[rows], normalised=True)
+            observation = self.observation_states(hidden[rows], input_ids.to(dev)[rows])
+            pred = self.decode_actions(act_hidden[rows], act_valid[rows], observation,
+                                       None if state is None else state.to(dev)[rows],
+                                       normalised=True)
             err = (pred - actions.to(dev)[rows]).abs().mean(-1)          # (b, chunk)
             m = action_mask[rows]
             out["action_l1"] = (err * m).sum() / m.sum()

@@ -54,6 +54,7 @@ class PolicySample:
     actions: np.ndarray | None = None          # (chunk, action_dim), normalised
     action_mask: np.ndarray | None = None      # (chunk,) 1 = a real step, 0 = past the end
     insert_group: int | None = None            # localisation: observation placed before this group
+    state: np.ndarray | None = None            # (state_dim,) proprioceptive state, robot units
 
     def __post_init__(self) -> None:
         if self.kind not in SAMPLE_KINDS:
@@ -90,6 +91,7 @@ class Encoded:
     act_positions: torch.Tensor                # (k,) positions of the ACT queries (empty: none)
     actions: torch.Tensor                      # (chunk, action_dim)
     action_mask: torch.Tensor                  # (chunk,)
+    state: torch.Tensor                        # (state_dim,) robot units (zeros: none given)
     prompt_length: int                         # tokens before the answer
     prefix_length: int                         # tokens of the cacheable prefix (through the video)
     blocks: list[tuple[str, int, int]] = field(default_factory=list)  # (kind, start index, n)
@@ -337,13 +339,23 @@ class SequenceBuilder:
         mask = (torch.zeros(c.action_chunk) if sample.actions is None else
                 torch.ones(c.action_chunk) if sample.action_mask is None else
                 torch.as_tensor(sample.action_mask, dtype=torch.float32))
+        if sample.state is None:
+            if c.state_dim and sample.actions is not None:
+                raise ValueError(f"the model reads a proprioceptive state (state_dim={c.state_dim}) "
+                                 "but the sample has none")
+            state = torch.zeros(c.state_dim)
+        else:
+            state = torch.as_tensor(sample.state, dtype=torch.float32)
+            if state.shape != (c.state_dim,):
+                raise ValueError(f"state has shape {tuple(state.shape)}, the model takes "
+                                 f"state_dim={c.state_dim}")
         return Encoded(
             input_ids=torch.tensor(lay.ids, dtype=torch.long),
             position_ids=torch.from_numpy(np.concatenate(lay.pos, axis=1).astype(np.int64)),
             vision=vision, code_targets=torch.tensor(lay.code, dtype=torch.long),
             struct_targets=torch.tensor(lay.struct, dtype=torch.long),
             act_positions=torch.tensor(acts, dtype=torch.long), actions=actions,
-            action_mask=mask, prompt_length=prompt_length, prefix_length=prefix_length,
+            action_mask=mask, state=state, prompt_length=prompt_length, prefix_length=prefix_length,
             blocks=blocks)
 
     def _localisation_prompt(self, sample: PolicySample, rng: np.random.Generator | None
@@ -414,4 +426,5 @@ def collate(samples: list[Encoded], pad_id: int) -> dict[str, torch.Tensor | lis
             "code_targets": code, "struct_targets": struct, "vision": vision,
             "act_positions": act, "act_valid": act_valid,
             "actions": torch.stack([s.actions for s in samples]),
-            "action_mask": torch.stack([s.action_mask for s in samples])}
+            "action_mask": torch.stack([s.action_mask for s in samples]),
+            "state": torch.stack([s.state for s in samples])}
