@@ -343,6 +343,9 @@ class PolicyTrainParams(StrictModel):
         "batch is accumulated over micro-batches of this size (null: the whole share at once). "
         "The gradient equals the whole batch's.")
     lr: Annotated[float, Field(gt=0)] = 3e-4
+    action_decoder_lr: Annotated[float, Field(gt=0)] | None = Field(
+        default=None, description="Learning rate of the action decoder (null: lr). A random "
+        "backbone at the decoder's 1e-3 drifts until its states no longer carry the input.")
     warmup_steps: NonNegInt = Field(default=0, description="Linear learning-rate warm-up from 0.")
     lr_schedule: Literal["constant", "cosine"] = Field(
         default="constant", description="After warm-up: constant, or cosine decay to "

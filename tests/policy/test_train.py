@@ -26,9 +26,11 @@ def test_pretrain_posttrain_eval_and_act(policy_project, tmp_path):
     from vivla.policy.interface import BatchPolicy
 
     root = _copy(policy_project, tmp_path)
-    params = policy_params()
+    params = policy_params(holdout_init_states=[1], model={"state_dim": 8,
+                           "action_decoder_context": "act_and_observation"}, random_shift_px=2)
     pre = run_pretrain(params, root)
     assert pre["train_pairs"] > 0 and pre["agent_embodiments"] == ["Panda"]
+    assert pre["train_agent_episodes"] == 3 and "outside init states [1]" in pre["train_data"]
     assert (root / "models/pretrain/model.safetensors").exists()
     assert (root / "models/pretrain/tokenizer.json").exists()
     assert not (root / "models/.pretrain.checkpoint").exists()
@@ -39,11 +41,19 @@ def test_pretrain_posttrain_eval_and_act(policy_project, tmp_path):
     assert (root / "models/posttrain" / LORA_DIR / "adapter_model.safetensors").exists()
     metrics = run_policy_eval(params, root)
     for name in ("pretrain", "posttrain"):
-        m = metrics["models"][name]
-        assert m["with_video"]["samples"] == 4
-        assert 0 <= m["with_video"]["agent_code_accuracy"] <= 1
-        assert "expert_code_accuracy" in m["with_video"]
-        assert "expert_code_accuracy" not in m["without_video"]
+        for split in ("seen_heldout", "unseen"):
+            m = metrics["models"][name][split]
+            assert m["samples"] == 4
+            assert set(m["gains"]) == {"no_video_l1_ratio", "other_task_video_l1_ratio",
+                                       "shuffled_observation_l1_ratio"}
+            full = m["full"]
+            assert 0 <= full["agent_code_accuracy"] <= 1 and 0 <= full["gripper_agreement"] <= 1
+            assert full["action_l1_ratio"] == pytest.approx(
+                full["action_l1_normalised"] / full["median_l1_normalised"])
+            assert "expert_code_accuracy" in full and "expert_code_accuracy" not in m["no_video"]
+        assert metrics["models"][name]["seen_heldout"]["agent_episodes"] == 3   # init 1 only
+        assert metrics["models"][name]["unseen"]["agent_episodes"] == 2
+    assert isinstance(metrics["learned"], bool)
     json.dumps(metrics)
 
     policy = load_policy(root / "models/posttrain")
@@ -154,3 +164,42 @@ def test_two_process_pretrain_through_accelerate(policy_project, tmp_path):
     info = json.loads((root / "metrics/pretrain.json").read_text())
     assert info["processes"] == 2
     assert (root / "models/pretrain/model.safetensors").exists()
+
+
+def test_learning_rate_warms_up_then_decays_to_its_floor():
+    from vivla.config import PolicyTrainParams
+    from vivla.policy.train import learning_rate
+
+    p = PolicyTrainParams(steps=110, lr=1e-3, warmup_steps=10, lr_schedule="cosine", min_lr_ratio=0.1)
+    lrs = [learning_rate(p, s) for s in range(110)]
+    assert lrs[0] == pytest.approx(1e-4) and lrs[9] == pytest.approx(1e-3)
+    assert all(a >= b for a, b in zip(lrs[9:], lrs[10:], strict=False))
+    assert lrs[-1] == pytest.approx(1e-4)
+    assert learning_rate(PolicyTrainParams(lr=2e-4), 50) == 2e-4
+
+
+def test_action_decoder_has_its_own_learning_rate():
+    from tests.models.vivla.conftest import make_policy
+    from vivla.config import PolicyTrainParams
+    from vivla.policy.train import parameter_groups
+
+    model, _, _ = make_policy()
+    rest, decoder = parameter_groups(model, PolicyTrainParams(lr=1e-4, action_decoder_lr=1e-3))
+    assert decoder["lr"] == pytest.approx(1e-3) and rest["lr"] == 1e-4
+    n = sum(p.numel() for p in model.action_decoder.parameters())
+    assert sum(p.numel() for p in decoder["params"]) == n
+    assert sum(p.numel() for p in rest["params"]) == sum(p.numel() for p in model.parameters()) - n
+
+
+def test_policy_executes_part_of_each_chunk_with_a_binary_gripper():
+    from tests.models.vivla.conftest import make_policy
+    from vivla.policy.inference import ViVLAPolicy
+
+    model, tok, _ = make_policy(action_chunk=4)
+    policy = ViVLAPolicy(model, tok, actions_per_call=2)
+    chunk = np.array([[0.1] * 6 + [0.3], [0.2] * 6 + [-0.01], [0.3] * 6 + [1.0], [0.4] * 6 + [1.0]])
+    out = policy._execute(chunk)
+    assert out.shape == (2, 7) and out[:, -1].tolist() == [1.0, -1.0]
+    assert np.allclose(out[:, 0], [0.1, 0.2])
+    with pytest.raises(ValueError, match="actions_per_call must be in \\[1, 4\\]"):
+        ViVLAPolicy(model, tok, actions_per_call=5)

@@ -1,16 +1,28 @@
-"""Stage ``policy_eval``: does the expert video help on UNSEEN tasks? (offline, no simulator)
+"""Stage ``policy_eval``: did the policy learn, and does the expert video help? (offline)
 
-For held-out samples of unseen tasks (agent episodes and expert videos the
-training stages never saw), the same (pair, time step) is scored twice: with
-the expert video and with it removed. Reported: the agent's latent-code accuracy
-(parallel decoding's prediction, no ground truth as input), the action L1
-(robot units and normalised), and the expert-video reasoning accuracy. The
-samples are a pure function of the seed, so both conditions and all models see
-the same inputs.
+Held-out samples are scored on two splits: ``seen_heldout`` (seen tasks, agent episodes
+from ``policy.holdout_init_states``: scenes no training episode used) and ``unseen``
+(tasks the training never saw). Each sample is scored under input ablations that
+each ignore one input, so a model that does not read an input scores no better
+with it (DESIGN "How we know a model learned"):
+
+- ``full``: the right expert video;
+- ``no_video``: the video removed;
+- ``other_task_video``: the expert video of another task's sample;
+- ``shuffled_observation``: the observation (image and state) of another sample.
+
+Reported per split and condition: action L1 (normalised and robot units), its ratio to
+the per-dimension median action of the training data (the baseline that ignores every
+input), gripper open/close agreement, R^2 of the six arm dimensions, and the latent-code
+accuracies. ``learned`` is true when the full condition's L1 ratio is below
+``policy.eval.learned_ratio`` on every scored split of the post-trained model; a model that
+did not learn says so in the log and in ``metrics/policy.json``.
 """
 
 from __future__ import annotations
 
+import logging
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -19,16 +31,21 @@ import torch
 
 from vivla.config import Params
 from vivla.models.vivla import SequenceBuilder, ViVLAForActionPrediction, collate, load_tokenizer
-from vivla.policy.data import SampleMix, step_rng
+from vivla.models.vivla.processing_vivla import PolicySample
+from vivla.policy.data import PairDataset, SampleMix, step_rng
 from vivla.policy.train import MERGED_DIR, dataset
+
+log = logging.getLogger(__name__)
+CONDITIONS = ("full", "no_video", "other_task_video", "shuffled_observation")
+ARM = slice(0, 6)
+GRIPPER = 6
 
 
 @torch.no_grad()
-def score(model: ViVLAForActionPrediction, builder: SequenceBuilder, samples: list,
-          batch_size: int = 8) -> dict[str, float]:
-    """Accuracy of the agent block and the expert block, action L1 of full-layout samples."""
-    agent_hits, expert_hits, l1, l1_norm = [], [], [], []
-    std, mean = model.action_std.numpy(), model.action_mean.numpy()
+def predict(model: ViVLAForActionPrediction, builder: SequenceBuilder, samples: list[PolicySample],
+            batch_size: int = 8) -> dict[str, Any]:
+    """Normalised action chunks (N, chunk, 7) of full-layout samples, and code hits."""
+    agent_hits, expert_hits, preds = [], [], []
     for a in range(0, len(samples), batch_size):
         enc = [builder.encode(s, None) for s in samples[a: a + batch_size]]
         batch = collate(enc, model.token_ids.pad)
@@ -40,52 +57,141 @@ def score(model: ViVLAForActionPrediction, builder: SequenceBuilder, samples: li
                 pred = model.code_logits(hidden[i, s: s + n]).argmax(-1)
                 hit = (pred == e.code_targets[s: s + n]).float().tolist()
                 (agent_hits if k == len(lacts) - 1 else expert_hits).extend(hit)
-            act = hidden[i, e.act_positions][None]
-            obs = model.observation_states(hidden[i][None], batch["input_ids"][i][None])
-            pred = model.decode_actions(act, None, obs, e.state[None], normalised=True)[0].numpy()
-            m = e.action_mask.numpy() > 0
-            err = np.abs(pred - e.actions.numpy())[m]
-            l1_norm.append(err.mean())
-            l1.append((err * std).mean())
-    out = {"agent_code_accuracy": float(np.mean(agent_hits)), "action_l1": float(np.mean(l1)),
-           "action_l1_normalised": float(np.mean(l1_norm)), "samples": len(samples)}
-    if expert_hits:
-        out["expert_code_accuracy"] = float(np.mean(expert_hits))
-    del mean
-    return out
+        act = torch.gather(hidden, 1, batch["act_positions"].unsqueeze(-1).expand(-1, -1, hidden.shape[-1]))
+        obs = model.observation_states(hidden, batch["input_ids"])
+        preds.append(model.decode_actions(act, batch["act_valid"], obs, batch["state"],
+                                          normalised=True).float().numpy())
+    return {"actions": np.concatenate(preds), "agent_hits": agent_hits, "expert_hits": expert_hits}
 
 
-def held_out_samples(params: Params, root: Path, model: ViVLAForActionPrediction) -> tuple[list, list]:
-    """(with video, without video) samples of the same unseen pairs and time steps."""
-    ev = params.policy.eval
-    data = dataset(params, root, model.config, split="unseen",
-                   agent_embodiments=[params.policy.posttrain.robot])
+def action_metrics(pred: np.ndarray, target: np.ndarray, mask: np.ndarray, median: np.ndarray,
+                   std: np.ndarray, mean: np.ndarray) -> dict[str, float]:
+    """L1 (normalised, robot units), its ratio to the median action's, gripper agreement, arm R^2.
+
+    ``pred``, ``target`` (N, chunk, 7) normalised; ``mask`` (N, chunk) valid steps; ``median``
+    (7,) the training data's per-dimension median (normalised).
+    """
+    m = mask > 0
+    p, t = pred[m], target[m]                                     # (steps, 7)
+    l1 = float(np.abs(p - t).mean())
+    base = float(np.abs(median[None] - t).mean())
+    raw_p, raw_t = p * std + mean, t * std + mean
+    sst = ((t[:, ARM] - t[:, ARM].mean(0)) ** 2).sum(0)
+    sse = ((t[:, ARM] - p[:, ARM]) ** 2).sum(0)
+    r2 = 1.0 - sse / np.maximum(sst, 1e-12)
+    return {"action_l1_normalised": l1, "median_l1_normalised": base,
+            "action_l1_ratio": l1 / max(base, 1e-12),
+            "action_l1": float(np.abs(raw_p - raw_t).mean()),
+            "gripper_agreement": float((np.sign(raw_p[:, GRIPPER]) == np.sign(raw_t[:, GRIPPER])).mean()),
+            "arm_r2": float(r2.mean()), "arm_r2_per_dim": r2.round(4).tolist()}
+
+
+def derangement(n: int, rng: np.random.Generator, groups: np.ndarray | None = None) -> np.ndarray:
+    """A permutation moving every item (to a different group when ``groups`` are given and
+    another group exists)."""
+    for _ in range(1000):
+        perm = rng.permutation(n)
+        moved = perm != np.arange(n)
+        if groups is not None and len(set(groups.tolist())) > 1:
+            moved &= groups[perm] != groups
+        if moved.all():
+            return perm
+    raise ValueError(f"cannot move every one of {n} samples" + (" to another task" if groups is not None
+                                                                  else ""))
+
+
+def condition_samples(samples: list[PolicySample], tasks: np.ndarray, seed: int
+                      ) -> dict[str, list[PolicySample]]:
+    """The full samples and their input ablations (same targets, one input replaced)."""
+    rng = np.random.default_rng(seed)
+    other = derangement(len(samples), rng, tasks)
+    shuffled = derangement(len(samples), rng)
+    return {
+        "full": samples,
+        "no_video": [replace(s, kind="no_video", video=None, video_times=None, expert_codes=None)
+                     for s in samples],
+        "other_task_video": [replace(s, video=samples[j].video, video_times=samples[j].video_times,
+                                     expert_codes=samples[j].expert_codes)
+                             for s, j in zip(samples, other, strict=True)],
+        "shuffled_observation": [replace(s, observation=samples[j].observation, state=samples[j].state)
+                                 for s, j in zip(samples, shuffled, strict=True)],
+    }
+
+
+def held_out_samples(data: PairDataset, model: ViVLAForActionPrediction, count: int, seed: int
+                     ) -> tuple[list[PolicySample], np.ndarray]:
+    """``count`` full samples spread over the pairs of ``data``, and each one's task id."""
     stats = (model.action_mean.numpy(), model.action_std.numpy())
     mix = SampleMix(0.0, 0.0, 0.0)
-    with_video, without = [], []
-    for j in range(ev.samples):
-        pair = j % len(data)
-        with_video.append(data.sample(step_rng(ev.seed, 0, j), mix, *stats, kind="full", pair=pair))
-        without.append(data.sample(step_rng(ev.seed, 0, j), mix, *stats, kind="no_video", pair=pair))
-    return with_video, without
+    samples = [data.sample(step_rng(seed, 0, j), mix, *stats, kind="full", pair=j % len(data))
+               for j in range(count)]
+    tasks = data.pairs.agent_instruction_id.to_numpy()[np.arange(count) % len(data)]
+    return samples, tasks
+
+
+def training_median(data: PairDataset, model: ViVLAForActionPrediction) -> np.ndarray:
+    """Per-dimension median of the training agents' actions, normalised by the model's stats."""
+    from vivla.data import schema
+
+    acts = np.concatenate([data.store(s).read_vectors(e, schema.ACTION_KEY)
+                           for s, e in data.agent_episodes()])
+    return (np.median(acts, 0) - model.action_mean.numpy()) / model.action_std.numpy()
+
+
+def score_split(model: ViVLAForActionPrediction, builder: SequenceBuilder, data: PairDataset,
+                median: np.ndarray, count: int, seed: int) -> dict[str, Any]:
+    samples, tasks = held_out_samples(data, model, count, seed)
+    target = np.stack([s.actions for s in samples])
+    mask = np.stack([s.action_mask for s in samples])
+    std, mean = model.action_std.numpy(), model.action_mean.numpy()
+    out: dict[str, Any] = {"data": data.description, "samples": len(samples),
+                           "agent_episodes": len(data.agent_episodes())}
+    for name, cond in condition_samples(samples, tasks, seed).items():
+        p = predict(model, builder, cond)
+        res = action_metrics(p["actions"], target, mask, median, std, mean)
+        res["agent_code_accuracy"] = float(np.mean(p["agent_hits"]))
+        if p["expert_hits"]:
+            res["expert_code_accuracy"] = float(np.mean(p["expert_hits"]))
+        out[name] = res
+    full = out["full"]
+    out["gains"] = {f"{c}_l1_ratio": out[c]["action_l1_ratio"] - full["action_l1_ratio"]
+                    for c in CONDITIONS[1:]}
+    return out
 
 
 def run_policy_eval(params: Params, root: Path, tracker=None) -> dict[str, Any]:
     policy = params.policy
+    ev = policy.eval
+    robot = [policy.posttrain.robot]
     folders = {"pretrain": root / policy.pretrain.output,
                "posttrain": root / policy.posttrain.output / MERGED_DIR}
-    results: dict[str, Any] = {"split": "unseen", "robot": policy.posttrain.robot, "models": {}}
+    results: dict[str, Any] = {"robot": policy.posttrain.robot, "learned_ratio": ev.learned_ratio,
+                               "models": {}}
     for name, folder in folders.items():
         if not (folder / "config.json").exists():
             raise FileNotFoundError(f"{folder}: no model; run `{name}` first")
         model = ViVLAForActionPrediction.from_pretrained(folder).eval()
         builder = SequenceBuilder(model.config, load_tokenizer(folder))
-        with_video, without = held_out_samples(params, root, model)
-        full, blind = score(model, builder, with_video), score(model, builder, without)
-        results["models"][name] = {
-            "with_video": full, "without_video": blind,
-            "video_gain": {"agent_code_accuracy": full["agent_code_accuracy"] - blind["agent_code_accuracy"],
-                           "action_l1": blind["action_l1"] - full["action_l1"]}}
-    results["video_helps"] = bool(results["models"]["posttrain"]["video_gain"]["agent_code_accuracy"] > 0
-                                  and results["models"]["posttrain"]["video_gain"]["action_l1"] > 0)
+        median = training_median(dataset(params, root, model.config, agent_embodiments=robot), model)
+        splits: dict[str, Any] = {}
+        if policy.holdout_init_states:
+            splits["seen_heldout"] = score_split(
+                model, builder, dataset(params, root, model.config, agent_embodiments=robot,
+                                        holdout=True), median, ev.samples, ev.seed)
+        splits["unseen"] = score_split(model, builder,
+                                       dataset(params, root, model.config, split="unseen",
+                                               agent_embodiments=robot), median, ev.samples, ev.seed)
+        results["models"][name] = splits
+    final = results["models"]["posttrain"]
+    ratios = {split: r["full"]["action_l1_ratio"] for split, r in final.items()}
+    results["learned"] = bool(all(v < ev.learned_ratio for v in ratios.values()))
+    results["video_helps"] = bool(final["unseen"]["gains"]["no_video_l1_ratio"] > 0
+                                  and final["unseen"]["gains"]["other_task_video_l1_ratio"] > 0)
+    if not results["learned"]:
+        log.warning("policy_eval: the post-trained policy did NOT learn: held-out action L1 / "
+                    "median-action L1 = %s (needs < %.2f on every split)",
+                    {k: round(v, 3) for k, v in ratios.items()}, ev.learned_ratio)
+    else:
+        log.info("policy_eval: learned; held-out action L1 / median-action L1 = %s",
+                 {k: round(v, 3) for k, v in ratios.items()})
     return results

@@ -90,6 +90,17 @@ def learning_rate(train: PolicyTrainParams, step: int) -> float:
     return train.lr * (train.min_lr_ratio + (1.0 - train.min_lr_ratio) * cosine)
 
 
+def parameter_groups(model: torch.nn.Module, train: PolicyTrainParams) -> list[dict[str, Any]]:
+    """Trainable parameters: the action decoder's (at ``action_decoder_lr``) and the rest."""
+    decoder, rest = [], []
+    for name, p in model.named_parameters():
+        if p.requires_grad:
+            (decoder if "action_decoder." in name else rest).append(p)
+    scale = (train.action_decoder_lr or train.lr) / train.lr
+    return [{"params": rest, "lr": train.lr, "lr_scale": 1.0},
+            {"params": decoder, "lr": train.lr * scale, "lr_scale": scale}]
+
+
 class PolicyTrainer:
     """Model, optimizer, step; ``train_step`` does one update on this process's share."""
 
@@ -103,8 +114,7 @@ class PolicyTrainer:
         self.accelerator = Accelerator(cpu=not torch.cuda.is_available(),
                                        mixed_precision=train.mixed_precision,
                                        kwargs_handlers=[ddp])
-        params = [p for p in model.parameters() if p.requires_grad]
-        opt = torch.optim.AdamW(params, lr=train.lr, weight_decay=train.weight_decay)
+        opt = torch.optim.AdamW(parameter_groups(model, train), weight_decay=train.weight_decay)
         self.ddp, self.opt = self.accelerator.prepare(model, opt)
         self.model = self.accelerator.unwrap_model(self.ddp)
         self.builder, self.data, self.mix, self.train, self.seed = builder, data, mix, train, seed
@@ -140,7 +150,7 @@ class PolicyTrainer:
         self.ddp.train()
         lr = learning_rate(self.train, self.step)
         for group in self.opt.param_groups:
-            group["lr"] = lr
+            group["lr"] = lr * group["lr_scale"]
         self.opt.zero_grad(set_to_none=True)
         logged: dict[str, float] = {}
         for i, (chunk, count) in enumerate(zip(chunks, counts, strict=True)):

@@ -114,3 +114,55 @@ def test_config_rejects_bad_values():
         ViVLAConfig(image_size=100)
     with pytest.raises(ValueError, match="max_parallel_tokens"):
         ViVLAConfig(video_latents=40, num_latent_tokens=4, max_parallel_tokens=64)
+
+
+def _square_samples(config, n=16, seed=0, state=False):
+    """Observations with a red square whose position IS the action: only the image says it."""
+    from vivla.models.vivla import PolicySample
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        img = np.full((64, 64, 3), 40, np.uint8)
+        y, x = rng.integers(0, 48, 2)
+        img[y:y + 16, x:x + 16] = (230, 60, 60)
+        a = np.zeros((config.action_chunk, 7), np.float32)
+        a[:, 0], a[:, 1] = (x / 48 - 0.5) * 3, (y / 48 - 0.5) * 3
+        out.append(PolicySample(observation=img, instruction="pick up the ketchup", kind="no_video",
+                                agent_codes=np.zeros((1, config.num_latent_tokens), np.int64),
+                                actions=a, state=rng.normal(size=8).astype(np.float32) if state else None))
+    return out
+
+
+@pytest.mark.parametrize("context", ["act_and_observation", "act"])
+def test_action_path_fits_actions_only_the_observation_determines(context):
+    """The collapse of issue 12: at a uniform lr of 1e-3 the random backbone's states stopped
+    varying with the image and the decoder predicted the median (L1 ratio ~1.0 for both
+    contexts, 200-300 steps). With the backbone at 1e-4 and the decoder at 1e-3 both fit."""
+    from vivla.config import PolicyTrainParams
+    from vivla.policy.train import parameter_groups
+
+    torch.manual_seed(0)
+    model, _, builder = make_policy(seed=0, action_decoder_context=context, state_dim=8)
+    model.train()
+    batch = collate([builder.encode(s) for s in _square_samples(model.config, state=True)],
+                    model.token_ids.pad)
+    median = (batch["actions"] - batch["actions"].median(0).values).abs().mean().item()
+    opt = torch.optim.AdamW(parameter_groups(model, PolicyTrainParams(lr=1e-4, action_decoder_lr=1e-3)))
+    steps = 200 if context == "act_and_observation" else 400
+    for _ in range(steps):
+        out = model(**batch)
+        opt.zero_grad()
+        out["action_l1"].backward()
+        opt.step()
+    assert out["action_l1"].item() < 0.6 * median
+
+
+def test_decoder_needs_the_state_it_was_built_for():
+    model, _, builder = make_policy(seed=0, state_dim=8)
+    sample = make_sample(model.config, "full")
+    with pytest.raises(ValueError, match="state_dim=8"):
+        builder.encode(sample)
+    sample.state = np.zeros(5, np.float32)
+    with pytest.raises(ValueError, match="state has shape"):
+        builder.encode(sample)

@@ -1,0 +1,40 @@
+"""Training samples: held-out scenes, state, augmentation."""
+
+import numpy as np
+import pytest
+
+from tests.policy.conftest import policy_params
+from vivla.policy.data import random_shift
+from vivla.policy.train import dataset, policy_config
+
+
+def test_random_shift_moves_the_frame_within_its_pad():
+    frame = np.zeros((16, 16, 3), np.uint8)
+    frame[8, 8] = 255
+    seen = set()
+    for k in range(50):
+        out = random_shift(frame, 2, np.random.default_rng(k))
+        assert out.shape == frame.shape
+        y, x = np.argwhere(out[..., 0] == 255)[0]
+        assert abs(y - 8) <= 2 and abs(x - 8) <= 2
+        seen.add((y, x))
+    assert len(seen) > 5
+
+
+def test_holdout_init_states_split_the_seen_agents(policy_project):
+    params = policy_params(holdout_init_states=[1], model={"state_dim": 8})
+    config = policy_config(params.policy, {"codebook_size": 8, "num_latent_tokens": 2, "horizon": 4})
+    train = dataset(params, policy_project, config)
+    held = dataset(params, policy_project, config, holdout=True)
+    assert not set(train.agent_episodes()) & set(held.agent_episodes())
+    assert len(held.agent_episodes()) == 3 and len(train.agent_episodes()) == 3
+    sample = train.sample(np.random.default_rng(0), train_mix(), *train.action_stats())
+    assert sample.state.shape == (8,)
+    with pytest.raises(ValueError, match="init states \\[7\\]"):
+        dataset(policy_params(holdout_init_states=[7]), policy_project, config, holdout=True)
+
+
+def train_mix():
+    from vivla.policy.data import SampleMix
+
+    return SampleMix(0.0, 0.0, 0.0)
