@@ -150,6 +150,9 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     action_chunk: 8
     action_decoder_hidden: 128
     action_decoder_heads: 4
+    action_decoder_context: act_and_observation   # paper: act (the ACT states only); a random
+                              # backbone's ACT states barely vary with the input (README)
+    state_dim: 8              # proprioceptive state into the action decoder (paper: 0, none)
     decoding: parallel        # or autoregressive (the paper's ablation)
     temporal_mask_max: 0.5    # masking ratios ~ U[0, max] (paper: 0.5, 0.5)
     spatial_mask_max: 0.5
@@ -164,7 +167,11 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     steps: 300
     batch_size: 8             # samples per optimizer step, over all processes
     micro_batch_size: null    # per forward; null = a process's whole share (accumulation off)
-    lr: 1.0e-3
+    lr: 1.0e-4                # the backbone; at 1e-3 its states stopped carrying the input
+    action_decoder_lr: 1.0e-3
+    warmup_steps: 30
+    lr_schedule: cosine
+    min_lr_ratio: 0.1
     weight_decay: 0.0
     grad_clip: 1.0
     checkpoint_every: 100
@@ -176,7 +183,11 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     steps: 150
     batch_size: 8
     micro_batch_size: null
-    lr: 1.0e-3
+    lr: 1.0e-4                # the backbone; at 1e-3 its states stopped carrying the input
+    action_decoder_lr: 1.0e-3
+    warmup_steps: 30
+    lr_schedule: cosine
+    min_lr_ratio: 0.1
     weight_decay: 0.0
     grad_clip: 1.0
     checkpoint_every: 50
@@ -196,6 +207,8 @@ eval:                         # stage `eval_libero`: the LIBERO protocol (see DE
     kind: vivla               # vivla | scripted (harness check, 90-100% on libero_object) | random (~0%)
     model: models/posttrain   # model folder of kind vivla (vivla.policy.load_policy)
     chunk_size: 1             # actions per call of the scripted / random policy
+    actions_per_call: 4       # vivla: actions of each 8-action chunk run before re-planning
+    binarize_gripper: true
   suites: [libero_object]     # the tiny data's suite (demos.suites); the paper file has all four
   tasks: null                 # per suite, e.g. {libero_object: [0, 4]}; null = all 10 (8 seen, 2 unseen)
   trials_per_task: 2          # trial i starts from init_states[i] (paper: 50); its expert video

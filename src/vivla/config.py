@@ -355,6 +355,9 @@ class PolicyTrainParams(StrictModel):
     grad_clip: Annotated[float, Field(gt=0)] = 1.0
     checkpoint_every: PosInt = 100
     log_every: PosInt = 10
+    data_workers: NonNegInt = Field(
+        default=0, description="DataLoader worker processes building batches ahead (0: in the "
+        "training process). Batches are a function of (seed, step), whatever the count.")
     mixed_precision: Literal["no", "bf16"] = "no"
     output: str = "models/pretrain"
 

@@ -203,3 +203,17 @@ def test_policy_executes_part_of_each_chunk_with_a_binary_gripper():
     assert np.allclose(out[:, 0], [0.1, 0.2])
     with pytest.raises(ValueError, match="actions_per_call must be in \\[1, 4\\]"):
         ViVLAPolicy(model, tok, actions_per_call=5)
+
+
+def test_data_loader_workers_give_the_same_training(policy_project, tmp_path):
+    """Batches built in a worker process are those built in the trainer: same weights."""
+    from safetensors.torch import load_file
+
+    weights = []
+    for workers in (0, 1):
+        root = _copy(policy_project, tmp_path / str(workers))
+        m = run_pretrain(policy_params(pretrain={"steps": 3, "data_workers": workers}), root)
+        assert "data_wait_seconds" in m["final_window_mean"]
+        weights.append(load_file(root / "models/pretrain/model.safetensors"))
+    for k in weights[0]:
+        torch.testing.assert_close(weights[0][k], weights[1][k], rtol=0, atol=0)

@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import math
 import shutil
+import time
 from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
@@ -101,6 +102,35 @@ def parameter_groups(model: torch.nn.Module, train: PolicyTrainParams) -> list[d
             {"params": decoder, "lr": train.lr * scale, "lr_scale": scale}]
 
 
+class StepBatches(torch.utils.data.Dataset):
+    """Item ``step`` = this process's micro-batches of batch ``step``, a pure function of
+    (seed, step, item index): worker processes build them ahead and a resumed run gets
+    exactly the batches an uninterrupted one would."""
+
+    def __init__(self, builder: SequenceBuilder, data: PairDataset, mix: SampleMix,
+                 train: PolicyTrainParams, seed: int, stats: tuple, pad_id: int,
+                 process_index: int = 0, num_processes: int = 1):
+        self.builder, self.data, self.mix, self.train, self.seed = builder, data, mix, train, seed
+        self.stats, self.pad_id = stats, pad_id
+        self.process_index, self.num_processes = process_index, num_processes
+
+    def __len__(self) -> int:
+        return self.train.steps
+
+    def __getitem__(self, step: int) -> tuple[int, list[dict[str, Any]]]:
+        encoded = []
+        for j in range(self.process_index, self.train.batch_size, self.num_processes):
+            rng = step_rng(self.seed, step, j)
+            sample = self.data.sample(rng, self.mix, *self.stats)
+            encoded.append(self.builder.encode(sample, rng))
+        size = self.train.micro_batch_size or len(encoded)
+        return step, [collate(encoded[i:i + size], self.pad_id) for i in range(0, len(encoded), size)]
+
+
+def _one_thread(_: int) -> None:
+    torch.set_num_threads(1)   # a data worker shares the cores with the training process
+
+
 class PolicyTrainer:
     """Model, optimizer, step; ``train_step`` does one update on this process's share."""
 
@@ -120,27 +150,38 @@ class PolicyTrainer:
         self.builder, self.data, self.mix, self.train, self.seed = builder, data, mix, train, seed
         self.fingerprint = fingerprint
         self.step = 0
+        self._loader, self._loader_step = None, -1
         core = self.model.base_model.model if hasattr(self.model, "peft_config") else self.model
         self.core: ViVLAForActionPrediction = core
         self.stats = (core.action_mean.cpu().numpy(), core.action_std.cpu().numpy())
 
-    def micro_batches(self, step: int) -> list[dict[str, Any]]:
-        """This process's items of batch ``step`` (item j goes to process j mod world size),
-        collated in micro-batches of ``micro_batch_size``."""
+    def batches(self) -> StepBatches:
+        """This process's items of every batch (item j goes to process j mod world size)."""
         acc = self.accelerator
-        items = range(acc.process_index, self.train.batch_size, acc.num_processes)
-        encoded = []
-        for j in items:
-            rng = step_rng(self.seed, step, j)
-            sample = self.data.sample(rng, self.mix, *self.stats)
-            encoded.append(self.builder.encode(sample, rng))
-        size = self.train.micro_batch_size or len(encoded)
-        return [collate(encoded[i:i + size], self.core.token_ids.pad)
-                for i in range(0, len(encoded), size)]
+        return StepBatches(self.builder, self.data, self.mix, self.train, self.seed, self.stats,
+                           self.core.token_ids.pad, acc.process_index, acc.num_processes)
+
+    def _next_batch(self) -> list[dict[str, Any]]:
+        """Batch ``self.step`` from the DataLoader (started at the current step, so after a
+        resume it continues from there)."""
+        if self._loader is None or self._loader_step != self.step:
+            w = self.train.data_workers
+            loader = torch.utils.data.DataLoader(
+                self.batches(), batch_size=None, sampler=range(self.step, self.train.steps),
+                num_workers=w, worker_init_fn=_one_thread if w else None,
+                prefetch_factor=2 if w else None)
+            self._loader, self._loader_step = iter(loader), self.step
+        step, chunks = next(self._loader)
+        if step != self.step:
+            raise RuntimeError(f"data loader gave batch {step} for step {self.step}")
+        self._loader_step += 1
+        return chunks
 
     def train_step(self) -> dict[str, float]:
         """One optimizer step; each loss term is the mean over all of this process's targets."""
-        chunks = self.micro_batches(self.step)
+        t0 = time.perf_counter()
+        chunks = self._next_batch()
+        waited = time.perf_counter() - t0
         counts = [loss_target_counts(c) for c in chunks]
         totals = {k: sum(c[k] for c in counts) for k in counts[0]}
         weights = {"code_loss": self.core.config.code_loss_weight,
@@ -174,6 +215,8 @@ class PolicyTrainer:
             self.accelerator.clip_grad_norm_(self.ddp.parameters(), self.train.grad_clip)
         self.opt.step()
         self.step += 1
+        logged["data_wait_seconds"] = waited
+        logged["step_seconds"] = time.perf_counter() - t0
         return logged
 
     def save(self, folder: Path) -> None:

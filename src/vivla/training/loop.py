@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import shutil
 import time
 from collections.abc import Callable
@@ -12,6 +13,8 @@ import numpy as np
 from tqdm import tqdm
 
 from vivla.training.checkpoint import CheckpointError
+
+log = logging.getLogger(__name__)
 
 
 class Resumable(Protocol):
@@ -48,6 +51,8 @@ def run_steps(name: str, trainer: Resumable, step: Callable[[], dict[str, float]
         bar.update()
         if trainer.step % log_every == 0 or trainer.step == steps:
             bar.set_postfix_str(postfix(m))
+            if main_process:   # timestamped, for logs of long runs (tqdm only redraws a line)
+                log.info("%s step %d/%d: %s", name, trainer.step, steps, postfix(m))
             if tracker is not None:
                 tracker.log_metrics({f"{name}/{k}": v for k, v in m.items()}, step=trainer.step)
         if trainer.step % checkpoint_every == 0 and trainer.step < steps:
