@@ -419,7 +419,8 @@ class PolicyParams(StrictModel):
         return v
 
 
-EvalCondition = Literal["full", "no_video", "no_language"]
+# other_task_video: the expert video of another task of the suite (does the video matter?)
+EvalCondition = Literal["full", "no_video", "no_language", "other_task_video"]
 
 
 class EvalPolicyParams(StrictModel):

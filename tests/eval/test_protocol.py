@@ -48,6 +48,17 @@ def test_experts_come_from_the_same_task_and_embodiment_never_the_trials_init_st
     assert choose_expert(EXPERTS, "libero_object", 4, "UR5e", 0, np.random.default_rng(0)) is None
 
 
+def test_other_task_video_comes_from_another_task_of_the_suite():
+    for seed in range(20):
+        e = choose_expert(EXPERTS, "libero_object", 4, "Panda", 0, np.random.default_rng(seed),
+                          other_task=True)
+        assert e.episode_index == 4              # task 3's; never task 4's nor libero_goal's
+    plan = plan_trials(_ev(conditions=["full", "other_task_video"]), SplitParams(), EXPERTS)
+    other = [t for t in plan.trials if t.condition == "other_task_video"]
+    assert [t.expert.episode_index for t in other] == [4, 4, 4]
+    assert policy_inputs("other_task_video", np.zeros(1), "go")[1] == "go"
+
+
 def test_plan_covers_conditions_and_embodiments_and_labels_the_split():
     plan = plan_trials(_ev(conditions=["full", "no_video", "no_language"],
                            expert_embodiments=["Panda", "UR5e"]),

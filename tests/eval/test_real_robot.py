@@ -191,9 +191,9 @@ def test_report_places_each_task_in_its_split_column(tmp_path):
     assert metrics["averages"]["seen"]["success_rate"] == 0.5
     assert metrics["tasks"]["stack"]["successes"] == 1
     table = (tmp_path / "report/table.md").read_text()
-    assert "| flip | flip the block | 0.50 (1/2) |  |" in table
-    assert "| stack | stack the blocks |  | 0.50 (1/2) |" in table
-    assert "| **Average** | | 0.50 (1/2) | 0.50 (1/2) |" in table
+    assert "| flip | flip the block | 0.50 (1/2) [0.09, 0.91] |  |" in table
+    assert "| stack | stack the blocks |  | 0.50 (1/2) [0.09, 0.91] |" in table
+    assert "| **Average** | | 0.50 (1/2) [0.09, 0.91] | 0.50 (1/2) [0.09, 0.91] |" in table
     assert (tmp_path / "report/success.png").read_bytes()[:4] == b"\x89PNG"
 
 

@@ -27,11 +27,12 @@ RECORDS = [
 def test_summary_counts_errors_as_failures_and_leaves_skipped_trials_out():
     s = summarize(RECORDS)
     assert s["results"]["libero_object"]["seen"]["full"]["Panda"] == {
-        "success_rate": 0.5, "successes": 1, "trials": 2, "errors": 0, "skipped": 0}
+        "success_rate": 0.5, "successes": 1, "trials": 2, "wilson95": [0.0945, 0.9055],
+        "errors": 0, "skipped": 0}
     unseen = s["results"]["libero_object"]["unseen"]["full"]
     assert unseen["Panda"]["success_rate"] == 0.5 and unseen["Panda"]["errors"] == 1
-    assert unseen["UR5e"] == {"success_rate": None, "successes": 0, "trials": 0, "errors": 0,
-                              "skipped": 1}
+    assert unseen["UR5e"] == {"success_rate": None, "successes": 0, "trials": 0, "wilson95": None,
+                              "errors": 0, "skipped": 1}
     assert s["trials"] == 6 and s["trials_run"] == 5 and s["successes"] == 3
     assert s["success_rate"] == 3 / 5 and s["errors"] == 1 and s["skipped"] == 1
     assert {f["status"] for f in s["failures"]} == {"failure", "error", "skipped"}
@@ -45,7 +46,7 @@ def test_table_has_the_papers_layout():
     assert header == ("| Policy | Condition | Expert | Object Seen | Object Unseen | Goal Seen "
                       "| Goal Unseen | Avg Seen | Avg Unseen |")
     row = next(line for line in md.splitlines() if line.startswith("| ViVLA | full | Panda"))
-    assert row == "| ViVLA | full | Panda | 0.50 (1/2) | 0.50 (1/2) | – | – | 0.50 (1/2) | 0.50 (1/2) |"
+    assert row == "| ViVLA | full | Panda | 0.50 (1/2) [0.09, 0.91] | 0.50 (1/2) [0.09, 0.91] | – | – | 0.50 (1/2) [0.09, 0.91] | 0.50 (1/2) [0.09, 0.91] |"
     assert "| ViVLA | full | UR5e | – | – |" in md  # only a skipped trial: no rate
     assert "| error: simulator error: boom | 1 |" in md
 
@@ -75,3 +76,12 @@ def test_a_table_made_only_of_errors_is_refused(tmp_path):
     errors = [r for r in RECORDS if r.status in ("error", "skipped")]
     with pytest.raises(EvalError, match=r"every one of 1 trials .*simulator error: boom"):
         require_measurement(summarize(errors), tmp_path)
+
+
+def test_wilson_interval_matches_the_textbook_values():
+    from vivla.eval.report import wilson_interval
+
+    lo, hi = wilson_interval(8, 10)
+    assert (round(lo, 3), round(hi, 3)) == (0.490, 0.943)
+    assert wilson_interval(0, 20)[0] == 0.0 and 0.16 < wilson_interval(0, 20)[1] < 0.17
+    assert wilson_interval(0, 0) is None

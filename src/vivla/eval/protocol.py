@@ -101,13 +101,16 @@ def load_expert_table(path: str | Path) -> pd.DataFrame:
 
 
 def choose_expert(table: pd.DataFrame, suite: str, task_index: int, embodiment: str,
-                  init_state_index: int, rng: np.random.Generator) -> Expert | None:
-    """A random episode of the same task and embodiment not recorded from ``init_state_index``.
+                  init_state_index: int, rng: np.random.Generator,
+                  other_task: bool = False) -> Expert | None:
+    """A random episode of the same task and embodiment not recorded from ``init_state_index``
+    (``other_task``: of any OTHER task of the suite, the wrong-video control).
 
     An episode whose init state is unknown (-1, e.g. imported) is admissible, as in
     the ``pairs`` stage; the record keeps the expert's init state for auditing.
     """
-    rows = table[(table.suite == suite) & (table.suite_task_index == task_index)
+    same_task = table.suite_task_index == task_index
+    rows = table[(table.suite == suite) & (~same_task if other_task else same_task)
                  & (table.embodiment == embodiment) & (table.init_state_index != init_state_index)]
     if rows.empty:
         return None
@@ -151,11 +154,13 @@ def plan_trials(ev: EvalParams, split: SplitParams, experts: pd.DataFrame) -> Tr
                     for i in range(ev.trials_per_task):
                         expert, reason = None, ""
                         if emb != NO_EXPERT:
+                            other = condition == "other_task_video"
                             expert = choose_expert(experts, suite, task, emb, i,
-                                                   expert_rng(ev.seed, suite, task, i, emb))
+                                                   expert_rng(ev.seed, suite, task, i, emb), other)
                             if expert is None:
-                                reason = (f"no {emb} expert episode of {suite} task {task} from "
-                                          f"an init state other than {i} in {ev.pairs}")
+                                reason = (f"no {emb} expert episode of {suite} "
+                                          + (f"tasks other than {task}" if other else f"task {task}")
+                                          + f" from an init state other than {i} in {ev.pairs}")
                         record = not reason and videos < ev.videos_per_task
                         videos += record
                         plan.trials.append(Trial(
@@ -168,13 +173,14 @@ def plan_trials(ev: EvalParams, split: SplitParams, experts: pd.DataFrame) -> Tr
 def policy_inputs(condition: str, video: np.ndarray | None,
                   instruction: str) -> tuple[np.ndarray | None, str | None]:
     """What the policy is given under a condition."""
-    if condition == "full":
+    if condition in ("full", "other_task_video"):   # the video differs, not the inputs
         return video, instruction
     if condition == "no_video":
         return None, instruction
     if condition == "no_language":
         return video, None
-    raise ProtocolError(f"unknown condition {condition!r}; allowed: full, no_video, no_language")
+    raise ProtocolError(f"unknown condition {condition!r}; allowed: full, no_video, no_language, "
+                        "other_task_video")
 
 
 class PolicyOutputError(RuntimeError):

@@ -57,11 +57,12 @@ class TrialRecord(TrialStatus):
     instruction: str = ""
     final_state: list[float] = field(default_factory=list)
     video: str = ""
+    progress: dict[str, Any] = field(default_factory=dict)   # vivla.sim.progress (graded)
 
     @classmethod
     def of(cls, trial: Trial, status: str, steps: int = 0, reason: str = "",
            seconds: float = 0.0, instruction: str = "", final_state: list[float] | None = None,
-           video: str = "") -> TrialRecord:
+           video: str = "", progress: dict[str, Any] | None = None) -> TrialRecord:
         if status not in STATUSES:
             raise ValueError(f"status must be one of {STATUSES}, got {status!r}")
         e = trial.expert
@@ -69,12 +70,13 @@ class TrialRecord(TrialStatus):
                    trial.init_state_index, trial.condition, trial.expert_embodiment,
                    e.store if e else "", e.episode_index if e else -1,
                    e.init_state_index if e else -1, trial.seed, trial.max_steps, status, steps,
-                   reason, seconds, instruction, list(final_state or []), video)
+                   reason, seconds, instruction, list(final_state or []), video,
+                   dict(progress or {}))
 
     @classmethod
     def of_result(cls, r: TrialResult, video: str = "") -> TrialRecord:
         return cls.of(r.trial, r.status, r.steps, r.reason, r.seconds, r.instruction,
-                      r.final_state, video)
+                      r.final_state, video, r.progress)
 
     def outcome(self) -> dict[str, Any]:
         """Everything but the timing: what must be equal between a resumed and a full run."""

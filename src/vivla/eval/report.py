@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import math
 import os
 import tempfile
 from collections.abc import Iterable
@@ -19,12 +20,36 @@ SUITE_TITLES = {"libero_spatial": "Spatial", "libero_object": "Object", "libero_
 SPLITS = ("seen", "unseen")
 
 
+def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float, float] | None:
+    """95% Wilson score interval of a success rate (sound at 0/n and n/n, unlike p +- 2 se)."""
+    if trials == 0:
+        return None
+    p = successes / trials
+    denom = 1.0 + z * z / trials
+    centre = (p + z * z / (2 * trials)) / denom
+    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def progress_of(recs: list[TrialRecord]) -> dict[str, Any]:
+    """The graded measure (``vivla.sim.progress``) over trials that recorded it."""
+    graded = [p for r in recs if (p := getattr(r, "progress", None)) and p.get("lifted") is not None]
+    if not graded:
+        return {}
+    return {"lifted_rate": sum(p["lifted"] for p in graded) / len(graded),
+            "mean_closest_approach_m": float(np.mean([p["closest_approach_m"] for p in graded])),
+            "mean_max_lift_m": float(np.mean([p["max_lift_m"] for p in graded])),
+            "graded_trials": len(graded)}
+
+
 def rate_of(recs: list[TrialRecord]) -> dict[str, Any]:
     ran = [r for r in recs if r.ran]
     ok = sum(r.success for r in ran)
+    ci = wilson_interval(ok, len(ran))
     return {"success_rate": ok / len(ran) if ran else None, "successes": ok, "trials": len(ran),
+            "wilson95": None if ci is None else [round(ci[0], 4), round(ci[1], 4)],
             "errors": sum(r.status == "error" for r in ran),
-            "skipped": sum(not r.ran for r in recs)}
+            "skipped": sum(not r.ran for r in recs), **progress_of(ran)}
 
 
 def run_label(condition: str, embodiment: str) -> str:
@@ -75,7 +100,12 @@ def summarize(records: Iterable[TrialRecord]) -> dict[str, Any]:
 def cell(rate: dict[str, Any] | None) -> str:
     if not rate or not rate["trials"]:
         return "–"
-    return f"{rate['success_rate']:.2f} ({rate['successes']}/{rate['trials']})"
+    text = f"{rate['success_rate']:.2f} ({rate['successes']}/{rate['trials']})"
+    if rate.get("wilson95"):
+        text += " [{:.2f}, {:.2f}]".format(*rate["wilson95"])
+    if rate.get("lifted_rate") is not None:
+        text += f", lifted {rate['lifted_rate']:.2f}"
+    return text
 
 
 def markdown_table(summary: dict[str, Any], suites: list[str], policy: str,
@@ -96,7 +126,8 @@ def markdown_table(summary: dict[str, Any], suites: list[str], policy: str,
                                  .get(emb)))
         row += [cell(summary["averages"][run].get(split)) for split in SPLITS]
         lines.append("| " + " | ".join(row) + " |")
-    out = ["# LIBERO evaluation", "", "Success rate (successes/trials run) per suite, seen and "
+    out = ["# LIBERO evaluation", "", "Success rate (successes/trials run) [95% Wilson interval], "
+           "lifted = share of trials that raised a goal object 3 cm (partial success), per suite, seen and "
            "unseen tasks.", "", *lines, ""]
     out += ["## Per task", "", "| Task | Split | Instruction | " + " | ".join(runs) + " |",
             "|---|---|---|" + "---:|" * len(runs)]

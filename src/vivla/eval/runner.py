@@ -58,6 +58,7 @@ class TrialResult:
     instruction: str = ""
     final_state: list[float] = field(default_factory=list)
     frames: np.ndarray | None = None   # agent rollout (T, H, W, 3) when trial.record_video
+    progress: dict[str, Any] = field(default_factory=dict)  # vivla.sim.progress summary
 
     @property
     def success(self) -> bool:
@@ -93,10 +94,11 @@ class RunStats:
 
 def _worker_main(conn, in_worker: InWorkerPolicy | None) -> None:
     from vivla.sim.env import LiberoEnv
+    from vivla.sim.progress import TaskProgress
 
     sys.stdout = sys.stderr  # LIBERO prints while building; the parent's stdout is for results
 
-    env = controller = obs = None
+    env = controller = obs = progress = None
     try:
         while True:
             cmd, arg = conn.recv()
@@ -115,6 +117,8 @@ def _worker_main(conn, in_worker: InWorkerPolicy | None) -> None:
                                     settle_steps=arg["settle_steps"])
                     controller = (in_worker.controller(env, arg["seed"])
                                   if in_worker is not None else None)
+                    progress = TaskProgress(env)
+                    progress.update()
                     conn.send(("ok", {"obs": obs, "instruction": env.task.language,
                                       "built_seconds": built}))
                 elif cmd == "step":
@@ -123,13 +127,14 @@ def _worker_main(conn, in_worker: InWorkerPolicy | None) -> None:
                     for k in range(n):
                         action = actions[k] if actions is not None else controller(obs)
                         obs, success = env.step(action)
+                        progress.update()
                         steps += 1
                         if camera is not None:
                             frames.append(obs["images"][camera])
                         if success:
                             break
                     conn.send(("ok", {"obs": obs, "success": success, "steps": steps,
-                                      "frames": frames}))
+                                      "frames": frames, "progress": progress.summary()}))
                 else:
                     raise ValueError(f"unknown worker command {cmd!r}")
             except Exception as err:  # the trial fails; the environment is rebuilt next time
@@ -207,6 +212,7 @@ class _Slot:
     obs: dict[str, Any] | None = None
     instruction: str = ""
     frames: list[np.ndarray] = field(default_factory=list)
+    progress: dict[str, Any] = field(default_factory=dict)
 
 
 class TrialRunner:
@@ -314,6 +320,7 @@ class TrialRunner:
         stats.env_steps += value["steps"]
         slot.obs = value["obs"]
         slot.frames.extend(value["frames"])
+        slot.progress = value["progress"]
         slot.pending = ""
         if value["success"]:
             self._finish(i, slots, "success", on_result)
@@ -360,4 +367,4 @@ class TrialRunner:
         state = [] if s.obs is None else [round(float(v), 5) for v in s.obs["state"]]
         frames = np.stack(s.frames) if s.trial.record_video and s.frames else None
         on_result(TrialResult(s.trial, status, s.steps, time.perf_counter() - s.t0, reason,
-                              s.instruction, state, frames))
+                              s.instruction, state, frames, s.progress))

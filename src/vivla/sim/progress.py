@@ -1,0 +1,61 @@
+"""A graded measure of a trial, for partial success: how close the hand came, what was lifted.
+
+Success is binary; a policy that reaches for the right object and drops it scores 0
+like one that waves in the air. ``TaskProgress`` reads the live simulator (privileged,
+evaluation only) for the movable objects a task's goal names (LIBERO's
+``parsed_problem["goal_state"]``: ``(on|in obj target)``) and records, over a trial:
+
+- ``closest_approach_m``: the smallest distance from the grip site to a goal object;
+- ``max_lift_m``: the largest rise of a goal object above its height after settling;
+- ``lifted``: that rise exceeded ``LIFT_M`` (the object was grasped and raised).
+
+Tasks whose goal moves no object (open a drawer, turn on the stove) report the
+articulation-free fields as None.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+LIFT_M = 0.03
+
+
+def goal_objects(env: Any) -> list[str]:
+    """Movable objects placed by the goal (``on`` / ``in`` predicates), in goal order."""
+    from vivla.sim.demonstrator import Scene
+
+    scene = Scene(env)
+    goal = env.robosuite_env.parsed_problem["goal_state"]
+    names = [str(p[1]) for p in goal if str(p[0]).lower() in ("on", "in") and len(p) == 3]
+    return [n for n in dict.fromkeys(names) if scene.has_object(n)]
+
+
+class TaskProgress:
+    """Call ``update()`` after every step of a trial (right after the reset for the start)."""
+
+    def __init__(self, env: Any):
+        from vivla.sim.demonstrator import Scene
+
+        self.scene = Scene(env)
+        self.objects = goal_objects(env)
+        self.start_z = {o: float(self.scene.body_pose(o)[0][2]) for o in self.objects}
+        self.closest = np.inf
+        self.lift = 0.0
+
+    def update(self) -> None:
+        if not self.objects:
+            return
+        eef = self.scene.eef_pos()
+        for o in self.objects:
+            pos = self.scene.body_pose(o)[0]
+            self.closest = min(self.closest, float(np.linalg.norm(pos - eef)))
+            self.lift = max(self.lift, float(pos[2]) - self.start_z[o])
+
+    def summary(self) -> dict[str, Any]:
+        if not self.objects:
+            return {"goal_objects": [], "closest_approach_m": None, "max_lift_m": None,
+                    "lifted": None}
+        return {"goal_objects": self.objects, "closest_approach_m": round(self.closest, 4),
+                "max_lift_m": round(self.lift, 4), "lifted": bool(self.lift > LIFT_M)}

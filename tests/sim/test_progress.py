@@ -1,0 +1,30 @@
+"""The graded measure: a scripted pick and place approaches and lifts its object; a still arm does not."""
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.sim
+
+
+def test_progress_separates_a_pick_from_a_still_arm():
+    from vivla.sim.demonstrator import ScriptedDemonstrator
+    from vivla.sim.env import NOOP_ACTION, EnvSpec, LiberoEnv
+    from vivla.sim.progress import TaskProgress
+
+    with LiberoEnv(EnvSpec("libero_object", 0, cameras=("agentview",), image_size=64)) as env:
+        env.reset(init_state_index=0, seed=0, settle_steps=10)
+        still = TaskProgress(env)
+        assert still.objects                     # "pick up the X and place it in the basket"
+        for _ in range(20):
+            env.step(NOOP_ACTION)
+            still.update()
+        env.reset(init_state_index=0, seed=0, settle_steps=10)
+        demo = ScriptedDemonstrator(env, rng=np.random.default_rng(0))
+        demo.reset()
+        moving = TaskProgress(env)
+        for _ in range(120):
+            env.step(demo.act())
+            moving.update()
+    s, m = still.summary(), moving.summary()
+    assert s["lifted"] is False and m["lifted"] is True
+    assert m["closest_approach_m"] < 0.05 < s["closest_approach_m"]
