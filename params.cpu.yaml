@@ -109,19 +109,19 @@ lat:                          # latent action tokenizer (A3C): lat_train, lat_ev
   variants:                   # same data and budget; the first one labels the data
     a3c: {}
     genie: {cycle: false, discriminator: none}
-  steps: 500                  # per variant; both: 395-485 s on 1 thread, CPU shared by other jobs
+  steps: 1000                 # per variant (tiny: 500); the schedule below scales with it
   batch_size: 16
   lr: 3.0e-4
   discriminator_lr: 5.0e-5    # a slower discriminator: its generator loss grew fast at 1e-4
   weight_decay: 0.01
   restart_dead_codes_every: 25
-  vq_warmup_steps: 250        # the decoder sees the continuous latent first (codebook fitted meanwhile):
-  vq_ramp_steps: 100          # quantizing from step 0 the codes never carried motion (gain 0.00 dB at 800)
-  a3c_start_step: 350         # cycle and GAN only once the codes mean motion, then ramped in
-  a3c_ramp_steps: 50
+  vq_warmup_steps: 500        # the decoder sees the continuous latent first (codebook fitted meanwhile):
+  vq_ramp_steps: 200          # quantizing from step 0 the codes never carried motion (gain 0.00 dB at 800)
+  a3c_start_step: 700         # cycle and GAN only once the codes mean motion, then ramped in
+  a3c_ramp_steps: 100
   checkpoint_every: 100
   log_every: 10
-  eval_pairs: 256
+  eval_pairs: 512
   seed: 0
   output: models/lat
   labels: data/lat_labels
@@ -133,7 +133,7 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
   image_key: observation.images.agentview
   fps: 20.0
   holdout_init_states: [20, 21]   # these agent scenes never train: policy_eval scores them
-  random_shift_px: 0          # training augmentation of the agent observation (paper: 0)
+  random_shift_px: 4          # training augmentation of the agent observation (paper: 0)
   state_key: observation.state
   model:                      # ViVLAConfig; a small random Qwen2.5-VL (same class as the paper's)
     backbone: null            # null = TINY_BACKBONE (text 128 x 3 layers, vision 64 x 2)
@@ -143,7 +143,7 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     max_parallel_tokens: 64   # MAX_N: START_LACT_n / START_ACT_n for n <= 64
     max_video_groups: 16
     video_frames: 16          # expert video frames (8 temporal groups)
-    image_size: 84            # video and observation frames (3 x 3 merged tokens each)
+    image_size: 112           # video and observation frames (4 x 4 merged tokens each)
     video_latents: 8          # expert latent actions predicted (x l_z tokens)
     agent_latents: 1
     num_action_queries: 4
@@ -160,12 +160,12 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     structure_loss_weight: 1.0
     action_loss_weight: 1.0
   mix:                        # auxiliary sample kinds (the rest: full samples)
-    reasoning: 0.4            # expert latent actions only (paper: 0.4)
-    no_video: 0.1             # without the expert video (seen tasks need none)
-    localisation: 0.1         # where in the video is the agent's frame?
+    reasoning: 0.2            # expert latent actions only (paper: 0.4; fewer here: the action
+    no_video: 0.1             # path needs the steps) / without the expert video
+    localisation: 0.05        # where in the video is the agent's frame? (paper: 0.1)
   pretrain:
-    steps: 300
-    batch_size: 8             # samples per optimizer step, over all processes
+    steps: 3000
+    batch_size: 16            # samples per optimizer step, over all processes
     micro_batch_size: null    # per forward; null = a process's whole share (accumulation off)
     lr: 1.0e-4                # the backbone; at 1e-3 its states stopped carrying the input
     action_decoder_lr: 1.0e-3
@@ -176,12 +176,13 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     grad_clip: 1.0
     checkpoint_every: 100
     log_every: 10
+    data_workers: 1           # one DataLoader process builds batches while the step runs
     mixed_precision: "no"
     output: models/pretrain
   posttrain:
     robot: Panda              # the target robot (agent embodiment) post-trained on
-    steps: 150
-    batch_size: 8
+    steps: 500
+    batch_size: 16
     micro_batch_size: null
     lr: 1.0e-4                # the backbone; at 1e-3 its states stopped carrying the input
     action_decoder_lr: 1.0e-3
@@ -190,14 +191,15 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     min_lr_ratio: 0.1
     weight_decay: 0.0
     grad_clip: 1.0
-    checkpoint_every: 50
+    checkpoint_every: 100
     log_every: 10
+    data_workers: 1
     mixed_precision: "no"
     lora: {r: 16, alpha: 32, dropout: 0.05,
            target_modules: [q_proj, k_proj, v_proj, o_proj, gate_proj, up_proj, down_proj]}
     output: models/posttrain
   eval:
-    samples: 64               # held-out unseen-task samples, each with and without video
+    samples: 256              # held-out samples per split (seen scenes, unseen tasks) and condition
     seed: 1
   seed: 0
   launcher: vivla                # one process; params.paper.yaml: one per GPU
@@ -211,10 +213,10 @@ eval:                         # stage `eval_libero`: the LIBERO protocol (see DE
     binarize_gripper: true
   suites: [libero_object]     # the tiny data's suite (demos.suites); the paper file has all four
   tasks: null                 # per suite, e.g. {libero_object: [0, 4]}; null = all 10 (8 seen, 2 unseen)
-  trials_per_task: 2          # trial i starts from init_states[i] (paper: 50); its expert video
-                              # is never recorded from init i (both robots record inits 0 and 1)
-  conditions: [full]          # full | no_video | no_language (the policy gets None for it)
-  expert_embodiments: [Panda, UR5e]   # whose video is the expert video (UR5e: cross-embodiment)
+  trials_per_task: 10         # trials from inits 0-9: scenes no demonstration started from
+  conditions: [full, no_video, other_task_video]   # on unseen tasks: does the video teach it?
+  seen_conditions: [full]
+  expert_embodiments: [Panda] # UR5e videos: a later run (cross-embodiment)
   expert_camera: agentview
   robot: Panda                # the evaluated agent
   max_steps: null             # null = the protocol's 220 / 280 / 300 / 520 per suite
@@ -223,7 +225,7 @@ eval:                         # stage `eval_libero`: the LIBERO protocol (see DE
   hard_reset: true            # rebuild the model per trial: outcomes independent of worker history
   seed: 0
   pairs: data/pairs           # its episodes.parquet lists the expert episodes
-  videos_per_task: 1          # rollout MP4s (expert beside agent) per task and condition
+  videos_per_task: 2          # rollout MP4s (expert beside agent) per task and condition
   output: data/eval_libero    # one JSON record per finished trial (resume)
   report_dir: reports/eval_libero
 

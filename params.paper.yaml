@@ -121,6 +121,9 @@ policy:                       # ViVLA at the paper's scale (Qwen2.5-VL from a lo
   labels: data/lat_labels
   image_key: observation.images.agentview
   fps: 20.0
+  holdout_init_states: []     # the paper holds out no scenes of seen tasks
+  random_shift_px: 0          # no augmentation in the paper
+  state_key: observation.state
   model:
     backbone: null            # taken from backbone_path
     backbone_path: models/Qwen2.5-VL-3B-Instruct   # a local copy; never downloaded
@@ -136,6 +139,8 @@ policy:                       # ViVLA at the paper's scale (Qwen2.5-VL from a lo
     action_chunk: 8
     action_decoder_hidden: 1024
     action_decoder_heads: 8
+    action_decoder_context: act   # the paper: the decoder pools the ACT states only
+    state_dim: 0              # the paper: no proprioception
     decoding: parallel
     temporal_mask_max: 0.5    # paper: ratios in [0, 0.5] for both
     spatial_mask_max: 0.5
@@ -151,10 +156,15 @@ policy:                       # ViVLA at the paper's scale (Qwen2.5-VL from a lo
     batch_size: 256           # global: processes x micro-batches x micro_batch_size
     micro_batch_size: 8       # per forward on one GPU (paper: 8 per device)
     lr: 2.0e-5
+    action_decoder_lr: null   # the paper: one learning rate
+    warmup_steps: 0
+    lr_schedule: constant
+    min_lr_ratio: 1.0
     weight_decay: 0.0
     grad_clip: 1.0
     checkpoint_every: 1000
     log_every: 50
+    data_workers: 4
     mixed_precision: bf16
     output: models/pretrain
   posttrain:
@@ -163,10 +173,15 @@ policy:                       # ViVLA at the paper's scale (Qwen2.5-VL from a lo
     batch_size: 64
     micro_batch_size: 8
     lr: 2.0e-5
+    action_decoder_lr: null   # the paper: one learning rate
+    warmup_steps: 0
+    lr_schedule: constant
+    min_lr_ratio: 1.0
     weight_decay: 0.0
     grad_clip: 1.0
     checkpoint_every: 1000
     log_every: 50
+    data_workers: 4
     mixed_precision: bf16
     lora: {r: 32, alpha: 64, dropout: 0.05,
            target_modules: [q_proj, k_proj, v_proj, o_proj, gate_proj, up_proj, down_proj]}
@@ -182,10 +197,13 @@ eval:                         # stage `eval_libero`: the LIBERO protocol (see DE
     kind: vivla               # vivla | scripted (harness check, 90-100% on libero_object) | random (~0%)
     model: models/posttrain   # model folder of kind vivla (vivla.policy.load_policy)
     chunk_size: 1             # actions per call of the scripted / random policy
+    actions_per_call: null    # the whole chunk per call (the paper does not say otherwise)
+    binarize_gripper: true
   suites: [libero_spatial, libero_object, libero_goal, libero_10]
   tasks: null                 # all 10 tasks of every suite (8 seen + 2 unseen)
   trials_per_task: 50         # trial i starts from init_states[i] (community protocol)
   conditions: [full, no_video, no_language]   # the paper's video / language exclusion
+  seen_conditions: null
   expert_embodiments: [Panda, UR5e]   # whose video is the expert video (UR5e: cross-embodiment)
   expert_camera: agentview
   robot: Panda                # the evaluated agent

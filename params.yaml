@@ -175,6 +175,7 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     grad_clip: 1.0
     checkpoint_every: 100
     log_every: 10
+    data_workers: 0           # DataLoader worker processes (0: in the training process)
     mixed_precision: "no"
     output: models/pretrain
   posttrain:
@@ -191,12 +192,13 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     grad_clip: 1.0
     checkpoint_every: 50
     log_every: 10
+    data_workers: 0           # DataLoader worker processes (0: in the training process)
     mixed_precision: "no"
     lora: {r: 16, alpha: 32, dropout: 0.05,
            target_modules: [q_proj, k_proj, v_proj, o_proj, gate_proj, up_proj, down_proj]}
     output: models/posttrain
   eval:
-    samples: 64               # held-out unseen-task samples, each with and without video
+    samples: 64               # held-out samples per split (seen scenes, unseen tasks) and condition
     seed: 1
   seed: 0
   launcher: vivla                # one process; params.paper.yaml: one per GPU
@@ -212,7 +214,8 @@ eval:                         # stage `eval_libero`: the LIBERO protocol (see DE
   tasks: null                 # per suite, e.g. {libero_object: [0, 4]}; null = all 10 (8 seen, 2 unseen)
   trials_per_task: 2          # trial i starts from init_states[i] (paper: 50); its expert video
                               # is never recorded from init i (both robots record inits 0 and 1)
-  conditions: [full]          # full | no_video | no_language (the policy gets None for it)
+  conditions: [full]          # full | no_video | no_language | other_task_video
+  seen_conditions: null       # conditions on seen tasks (null: the same)
   expert_embodiments: [Panda, UR5e]   # whose video is the expert video (UR5e: cross-embodiment)
   expert_camera: agentview
   robot: Panda                # the evaluated agent

@@ -25,6 +25,29 @@ def test_paper_params_file_validates_with_the_same_models():
     assert tiny.model_dump().keys() == params.model_dump().keys()
 
 
+def _yaml_keys(d, prefix=""):
+    out = set()
+    for k, v in d.items():
+        out.add(prefix + str(k))
+        if isinstance(v, dict) and k not in ("variants", "unseen"):   # named entries may differ
+            out |= _yaml_keys(v, f"{prefix}{k}.")
+    return out
+
+
+def test_the_three_scales_spell_out_the_same_keys():
+    """tiny, cpu and paper files each write every key, so a departure is visible side by side."""
+    import yaml
+
+    keys = {f: _yaml_keys(yaml.safe_load((ROOT / f).read_text()))
+            for f in ("params.yaml", "params.cpu.yaml", "params.paper.yaml")}
+    assert keys["params.yaml"] == keys["params.cpu.yaml"] == keys["params.paper.yaml"]
+    cpu = load_params(ROOT / "params.cpu.yaml")
+    assert cpu.scale == "cpu"
+    # the cpu scale evaluates seen tasks from scenes no demonstration started from
+    agent = next(r for r in cpu.demos.robots if r.role == "agent")
+    assert agent.first_init_state >= cpu.eval.trials_per_task
+
+
 def _write(tmp_path, text):
     path = tmp_path / "params.yaml"
     path.write_text(text)

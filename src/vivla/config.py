@@ -455,7 +455,11 @@ class EvalParams(StrictModel):
         default=50, description="Trial i starts from LIBERO's init_states[i] (community: 50).")
     conditions: list[EvalCondition] = Field(
         default=["full"], min_length=1, description="full; no_video / no_language: the policy "
-        "gets None for that input (the paper's video / language exclusion).")
+        "gets None for that input (the paper's video / language exclusion); other_task_video: "
+        "another task's expert video.")
+    seen_conditions: list[EvalCondition] | None = Field(
+        default=None, description="Conditions run on SEEN tasks (null: `conditions`). The video "
+        "controls matter most on unseen tasks; seen tasks may run full only.")
     expert_embodiments: list[Robot] = Field(
         default=["Panda"], min_length=1,
         description="Embodiments whose videos are the expert videos (UR5e: cross-embodiment).")
@@ -485,10 +489,10 @@ class EvalParams(StrictModel):
     report_dir: str = Field(default="reports/eval_libero",
                             description="Markdown table, bar plot and rollout videos.")
 
-    @field_validator("conditions", "expert_embodiments", "suites")
+    @field_validator("conditions", "seen_conditions", "expert_embodiments", "suites")
     @classmethod
-    def _unique(cls, v: list[str]) -> list[str]:
-        if len(set(v)) != len(v):
+    def _unique(cls, v: list[str] | None) -> list[str] | None:
+        if v is not None and len(set(v)) != len(v):
             raise ValueError(f"entries must be unique, got {v}")
         return v
 
@@ -506,6 +510,10 @@ class EvalParams(StrictModel):
 
     def tasks_of(self, suite: str) -> list[int]:
         return list(range(10)) if self.tasks is None else list(self.tasks[suite])
+
+    def conditions_of(self, split: str) -> list[str]:
+        return list(self.seen_conditions) if split == "seen" and self.seen_conditions else list(
+            self.conditions)
 
 
 class TrackingParams(StrictModel):

@@ -59,6 +59,13 @@ def test_other_task_video_comes_from_another_task_of_the_suite():
     assert policy_inputs("other_task_video", np.zeros(1), "go")[1] == "go"
 
 
+def test_seen_tasks_may_run_fewer_conditions():
+    ev = _ev(tasks={"libero_object": [3, 4]}, conditions=["full", "no_video"], seen_conditions=["full"])
+    plan = plan_trials(ev, SplitParams(unseen={"libero_object": [4]}), EXPERTS)
+    by_task = {t: sorted({x.condition for x in plan.trials if x.task_index == t}) for t in (3, 4)}
+    assert by_task == {3: ["full"], 4: ["full", "no_video"]}
+
+
 def test_plan_covers_conditions_and_embodiments_and_labels_the_split():
     plan = plan_trials(_ev(conditions=["full", "no_video", "no_language"],
                            expert_embodiments=["Panda", "UR5e"]),

@@ -148,7 +148,7 @@ def plan_trials(ev: EvalParams, split: SplitParams, experts: pd.DataFrame) -> Tr
     plan = TrialPlan()
     for suite in ev.suites:
         for task in ev.tasks_of(suite):
-            for condition in ev.conditions:
+            for condition in ev.conditions_of(task_split(split, suite, task)):
                 for emb in condition_embodiments(condition, ev.expert_embodiments):
                     videos = 0
                     for i in range(ev.trials_per_task):
