@@ -163,7 +163,7 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     no_video: 0.1             # without the expert video (seen tasks need none)
     localisation: 0.1         # where in the video is the agent's frame?
   pretrain:
-    steps: 300
+    steps: 500
     batch_size: 8             # samples per optimizer step, over all processes
     micro_batch_size: null    # per forward; null = a process's whole share (accumulation off)
     lr: 1.0e-4                # the backbone; at 1e-3 its states stopped carrying the input
@@ -180,7 +180,7 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     output: models/pretrain
   posttrain:
     robot: Panda              # the target robot (agent embodiment) post-trained on
-    steps: 150
+    steps: 200
     batch_size: 8
     micro_batch_size: null
     lr: 1.0e-4                # the backbone; at 1e-3 its states stopped carrying the input
