@@ -102,6 +102,9 @@ stages:
       - policy.labels
       - policy.image_key
       - policy.fps
+      - policy.holdout_init_states
+      - policy.random_shift_px
+      - policy.state_key
       - policy.model
       - policy.mix
       - policy.pretrain
@@ -122,6 +125,9 @@ stages:
       - data/pairs
       - data/lat_labels
     params:
+      - policy.holdout_init_states
+      - policy.random_shift_px
+      - policy.state_key
       - policy.mix
       - policy.posttrain
       - policy.seed
@@ -134,6 +140,7 @@ stages:
     cmd: vivla policy_eval
     deps:
       - src/vivla/policy/evaluate.py
+      - src/vivla/policy/data.py
       - models/pretrain
       - models/posttrain
       - data/demos
@@ -141,6 +148,8 @@ stages:
       - data/lat_labels
     params:
       - policy.eval
+      - policy.holdout_init_states
+      - policy.state_key
       - policy.posttrain.robot
     metrics:
       - metrics/policy.json:

@@ -96,7 +96,7 @@ STAGES: dict[str, Stage] = {
                       "policy", _pretrain),
     "posttrain": Stage("posttrain", "post-train ViVLA on the target robot with LoRA",
                        "policy", _posttrain),
-    "policy_eval": Stage("policy_eval", "offline one-shot check on unseen tasks (video vs none)",
+    "policy_eval": Stage("policy_eval", "offline learning diagnostics: held-out seen scenes and unseen tasks, input ablations",
                          "policy", _policy_eval, metrics="policy"),
     "eval_libero": Stage("eval_libero", "evaluate a policy on LIBERO (seen / unseen tasks, "
                          "conditions, expert embodiment)", "eval", _eval_libero),
