@@ -169,7 +169,7 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     micro_batch_size: null    # per forward; null = a process's whole share (accumulation off)
     lr: 1.0e-4                # the backbone; at 1e-3 its states stopped carrying the input
     action_decoder_lr: 1.0e-3
-    warmup_steps: 30
+    warmup_steps: 100
     lr_schedule: cosine
     min_lr_ratio: 0.1
     weight_decay: 0.0
