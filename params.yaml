@@ -175,7 +175,8 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     grad_clip: 1.0
     checkpoint_every: 100
     log_every: 10
-    data_workers: 0           # DataLoader worker processes (0: in the training process)
+    data_workers: 1           # DataLoader processes building batches ahead (0: in the training
+                              # process, which then waits ~50% of a step: bench/policy_train_throughput.py)
     mixed_precision: "no"
     output: models/pretrain
   posttrain:
@@ -192,7 +193,8 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     grad_clip: 1.0
     checkpoint_every: 50
     log_every: 10
-    data_workers: 0           # DataLoader worker processes (0: in the training process)
+    data_workers: 1           # DataLoader processes building batches ahead (0: in the training
+                              # process, which then waits ~50% of a step: bench/policy_train_throughput.py)
     mixed_precision: "no"
     lora: {r: 16, alpha: 32, dropout: 0.05,
            target_modules: [q_proj, k_proj, v_proj, o_proj, gate_proj, up_proj, down_proj]}
