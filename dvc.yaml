@@ -94,6 +94,7 @@ stages:
       - src/vivla/models/vivla
       - src/vivla/policy/data.py
       - src/vivla/policy/train.py
+      - src/vivla/training
       - data/demos
       - data/pairs
       - data/lat_labels
@@ -120,6 +121,7 @@ stages:
       - src/vivla/models/vivla
       - src/vivla/policy/data.py
       - src/vivla/policy/train.py
+      - src/vivla/training
       - models/pretrain
       - data/demos
       - data/pairs
@@ -141,6 +143,8 @@ stages:
     deps:
       - src/vivla/policy/evaluate.py
       - src/vivla/policy/data.py
+      - src/vivla/policy/train.py
+      - src/vivla/models/vivla
       - models/pretrain
       - models/posttrain
       - data/demos
