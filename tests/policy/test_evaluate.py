@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from tests.models.vivla.conftest import make_policy, make_sample
-from vivla.policy.evaluate import action_metrics, condition_samples, derangement
+from vivla.policy.evaluate import action_metrics, condition_samples, other_indices
 
 
 def test_action_metrics_of_a_perfect_and_of_the_median_prediction():
@@ -26,13 +26,14 @@ def test_action_metrics_of_a_perfect_and_of_the_median_prediction():
     assert blind["action_l1"] == pytest.approx(2 * blind["action_l1_normalised"])
 
 
-def test_derangement_moves_every_sample_to_another_task():
+def test_other_indices_pick_another_sample_of_another_task():
     rng = np.random.default_rng(0)
-    groups = np.array([0, 0, 0, 1, 1, 2])
-    perm = derangement(6, rng, groups)
-    assert sorted(perm) == list(range(6)) and (groups[perm] != groups).all()
+    groups = np.repeat(np.arange(8), 8)            # 64 samples of 8 tasks (a permutation
+    other = other_indices(64, rng, groups)         # drawn at random would almost never do)
+    assert (groups[other] != groups).all()
+    assert (other_indices(64, rng) != np.arange(64)).all()
     with pytest.raises(ValueError, match="another task"):
-        derangement(3, rng, np.array([0, 0, 1]))
+        other_indices(3, rng, np.array([1, 1, 1]))
 
 
 def test_condition_samples_replace_exactly_one_input():

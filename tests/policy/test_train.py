@@ -44,8 +44,12 @@ def test_pretrain_posttrain_eval_and_act(policy_project, tmp_path):
         for split in ("seen_heldout", "unseen"):
             m = metrics["models"][name][split]
             assert m["samples"] == 4
-            assert set(m["gains"]) == {"no_video_l1_ratio", "other_task_video_l1_ratio",
-                                       "shuffled_observation_l1_ratio"}
+            gains = {"no_video_l1_ratio", "shuffled_observation_l1_ratio"}
+            if split == "seen_heldout":          # 3 seen tasks; the unseen split has one
+                gains.add("other_task_video_l1_ratio")
+            else:
+                assert "one task" in m["other_task_video"]["skipped"]
+            assert set(m["gains"]) == gains
             full = m["full"]
             assert 0 <= full["agent_code_accuracy"] <= 1 and 0 <= full["gripper_agreement"] <= 1
             assert full["action_l1_ratio"] == pytest.approx(

@@ -86,36 +86,37 @@ def action_metrics(pred: np.ndarray, target: np.ndarray, mask: np.ndarray, media
             "arm_r2": float(r2.mean()), "arm_r2_per_dim": r2.round(4).tolist()}
 
 
-def derangement(n: int, rng: np.random.Generator, groups: np.ndarray | None = None) -> np.ndarray:
-    """A permutation moving every item (to a different group when ``groups`` are given and
-    another group exists)."""
-    for _ in range(1000):
-        perm = rng.permutation(n)
-        moved = perm != np.arange(n)
-        if groups is not None and len(set(groups.tolist())) > 1:
-            moved &= groups[perm] != groups
-        if moved.all():
-            return perm
-    raise ValueError(f"cannot move every one of {n} samples" + (" to another task" if groups is not None
-                                                                  else ""))
+def other_indices(n: int, rng: np.random.Generator, groups: np.ndarray | None = None) -> np.ndarray:
+    """For each of ``n`` samples, a random other sample (of another group when ``groups``)."""
+    out = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        allowed = np.flatnonzero(np.arange(n) != i if groups is None else groups != groups[i])
+        if not len(allowed):
+            raise ValueError(f"sample {i} has no other sample" + ("" if groups is None else
+                             " of another task (the split has one task)"))
+        out[i] = rng.choice(allowed)
+    return out
 
 
 def condition_samples(samples: list[PolicySample], tasks: np.ndarray, seed: int
                       ) -> dict[str, list[PolicySample]]:
-    """The full samples and their input ablations (same targets, one input replaced)."""
+    """The full samples and their input ablations (same targets, one input replaced);
+    ``other_task_video`` only when the samples span two tasks or more."""
     rng = np.random.default_rng(seed)
-    other = derangement(len(samples), rng, tasks)
-    shuffled = derangement(len(samples), rng)
-    return {
+    shuffled = other_indices(len(samples), rng)
+    out = {
         "full": samples,
         "no_video": [replace(s, kind="no_video", video=None, video_times=None, expert_codes=None)
                      for s in samples],
-        "other_task_video": [replace(s, video=samples[j].video, video_times=samples[j].video_times,
-                                     expert_codes=samples[j].expert_codes)
-                             for s, j in zip(samples, other, strict=True)],
         "shuffled_observation": [replace(s, observation=samples[j].observation, state=samples[j].state)
                                  for s, j in zip(samples, shuffled, strict=True)],
     }
+    if len(set(tasks.tolist())) > 1:
+        other = other_indices(len(samples), rng, tasks)
+        out["other_task_video"] = [replace(s, video=samples[j].video, video_times=samples[j].video_times,
+                                           expert_codes=samples[j].expert_codes)
+                                   for s, j in zip(samples, other, strict=True)]
+    return out
 
 
 def held_out_samples(data: PairDataset, model: ViVLAForActionPrediction, count: int, seed: int
@@ -155,7 +156,9 @@ def score_split(model: ViVLAForActionPrediction, builder: SequenceBuilder, data:
         out[name] = res
     full = out["full"]
     out["gains"] = {f"{c}_l1_ratio": out[c]["action_l1_ratio"] - full["action_l1_ratio"]
-                    for c in CONDITIONS[1:]}
+                    for c in CONDITIONS[1:] if c in out}
+    if "other_task_video" not in out:
+        out["other_task_video"] = {"skipped": "the split has one task: no other task's video"}
     return out
 
 
@@ -185,8 +188,9 @@ def run_policy_eval(params: Params, root: Path, tracker=None) -> dict[str, Any]:
     final = results["models"]["posttrain"]
     ratios = {split: r["full"]["action_l1_ratio"] for split, r in final.items()}
     results["learned"] = bool(all(v < ev.learned_ratio for v in ratios.values()))
+    # the right video beats both no video and (where there is one) another task's video
     results["video_helps"] = bool(final["unseen"]["gains"]["no_video_l1_ratio"] > 0
-                                  and final["unseen"]["gains"]["other_task_video_l1_ratio"] > 0)
+                                  and final["unseen"]["gains"].get("other_task_video_l1_ratio", 1) > 0)
     if not results["learned"]:
         log.warning("policy_eval: the post-trained policy did NOT learn: held-out action L1 / "
                     "median-action L1 = %s (needs < %.2f on every split)",
