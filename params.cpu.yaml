@@ -143,7 +143,8 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     max_parallel_tokens: 64   # MAX_N: START_LACT_n / START_ACT_n for n <= 64
     max_video_groups: 16
     video_frames: 16          # expert video frames (8 temporal groups)
-    image_size: 112           # video and observation frames (4 x 4 merged tokens each)
+    image_size: 84            # video and observation frames (3 x 3 merged tokens each; 112 px:
+                              # 2.2 s/step here with evaluation beside it, too slow for one sitting)
     video_latents: 8          # expert latent actions predicted (x l_z tokens)
     agent_latents: 1
     num_action_queries: 4
@@ -164,7 +165,7 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     no_video: 0.1             # path needs the steps) / without the expert video
     localisation: 0.05        # where in the video is the agent's frame? (paper: 0.1)
   pretrain:
-    steps: 3000
+    steps: 2500
     batch_size: 16            # samples per optimizer step, over all processes
     micro_batch_size: null    # per forward; null = a process's whole share (accumulation off)
     lr: 1.0e-4                # the backbone; at 1e-3 its states stopped carrying the input
@@ -181,7 +182,7 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     output: models/pretrain
   posttrain:
     robot: Panda              # the target robot (agent embodiment) post-trained on
-    steps: 500
+    steps: 300
     batch_size: 16
     micro_batch_size: null
     lr: 1.0e-4                # the backbone; at 1e-3 its states stopped carrying the input
