@@ -42,7 +42,7 @@ def test_scripted_demonstrator_through_the_harness_solves_libero_object(tmp_path
     assert all(0 < r["steps"] < 280 and r["status"] == "success" for r in records.values())
     on_disk = json.loads((root / "metrics/eval_libero.json").read_text())
     assert on_disk["success_rate"] == 1.0 and on_disk["throughput"]["env_steps"] > 0
-    assert "| scripted | full | Panda | 1.00 (1/1) | – |" in (
+    assert "| scripted | full | Panda | 1.00 (1/1) [0.21, 1.00], lifted 1.00 | – |" in (
         root / "reports/eval_libero/table.md").read_text()
     assert (root / "reports/eval_libero/success.png").stat().st_size > 0
     videos = metrics["videos"]
