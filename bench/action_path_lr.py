@@ -40,7 +40,8 @@ def run(context: str, backbone_lr: float, decoder_lr: float, steps: int) -> floa
     dec = list(model.action_decoder.parameters())
     ids = {id(p) for p in dec}
     rest = [p for p in model.parameters() if id(p) not in ids]
-    opt = torch.optim.AdamW([{"params": dec, "lr": decoder_lr}, {"params": rest, "lr": backbone_lr}])
+    opt = torch.optim.AdamW([{"params": dec, "lr": decoder_lr}, {"params": rest, "lr": backbone_lr}],
+                            weight_decay=0.0)
     last = []
     for k in range(steps):
         out = model(**batch)

@@ -361,6 +361,12 @@ class PolicyTrainParams(StrictModel):
     mixed_precision: Literal["no", "bf16"] = "no"
     output: str = "models/pretrain"
 
+    @model_validator(mode="after")
+    def _warmup_within_training(self) -> PolicyTrainParams:
+        if self.warmup_steps >= self.steps:
+            raise ValueError(f"warmup_steps ({self.warmup_steps}) must be below steps ({self.steps})")
+        return self
+
 
 class LoraParams(StrictModel):
     r: PosInt = 16
@@ -458,7 +464,7 @@ class EvalParams(StrictModel):
         "gets None for that input (the paper's video / language exclusion); other_task_video: "
         "another task's expert video.")
     seen_conditions: list[EvalCondition] | None = Field(
-        default=None, description="Conditions run on SEEN tasks (null: `conditions`). The video "
+        default=None, min_length=1, description="Conditions run on SEEN tasks (null: `conditions`). The video "
         "controls matter most on unseen tasks; seen tasks may run full only.")
     expert_embodiments: list[Robot] = Field(
         default=["Panda"], min_length=1,

@@ -41,7 +41,7 @@ def _write_project(root):
     k = 0
     for t, task in enumerate(MOVES):
         for robot in ("Panda", "UR5e"):
-            for init in range(2):
+            for init in range(3):   # three scenes: one can be held out of training entirely
                 ep = square_episode(task, robot, init)
                 ep.action = np.tile(np.r_[np.eye(7)[t] * 0.5, [1.0 if init else -1.0]][:7],
                                     (len(ep.action), 1)).astype(np.float32)

@@ -27,11 +27,19 @@ def test_holdout_init_states_split_the_seen_agents(policy_project):
     train = dataset(params, policy_project, config)
     held = dataset(params, policy_project, config, holdout=True)
     assert not set(train.agent_episodes()) & set(held.agent_episodes())
-    assert len(held.agent_episodes()) == 3 and len(train.agent_episodes()) == 3
+    assert len(held.agent_episodes()) == 3 and len(train.agent_episodes()) == 6
     sample = train.sample(np.random.default_rng(0), train_mix(), *train.action_stats())
     assert sample.state.shape == (8,)
     with pytest.raises(ValueError, match="init states \\[7\\]"):
         dataset(policy_params(holdout_init_states=[7]), policy_project, config, holdout=True)
+    with pytest.raises(ValueError, match="holdout_init_states"):
+        dataset(policy_params(), policy_project, config, holdout=True)
+    # a held-out scene is not a training input as an expert video either
+    import pandas as pd
+
+    eps = pd.read_parquet(policy_project / "data/pairs/episodes.parquet")
+    expert_inits = eps.init_state_index.to_numpy()[train.pairs.expert_row.to_numpy()]
+    assert (expert_inits != 1).all()
 
 
 def train_mix():

@@ -32,6 +32,9 @@ def test_other_indices_pick_another_sample_of_another_task():
     other = other_indices(64, rng, groups)         # drawn at random would almost never do)
     assert (groups[other] != groups).all()
     assert (other_indices(64, rng) != np.arange(64)).all()
+    videos = np.where(groups == 0, 1, groups)      # donors' videos: task 0's samples show task 1
+    other = other_indices(64, rng, groups, videos)
+    assert (videos[other] != groups).all()
     with pytest.raises(ValueError, match="another task"):
         other_indices(3, rng, np.array([1, 1, 1]))
 
@@ -39,8 +42,8 @@ def test_other_indices_pick_another_sample_of_another_task():
 def test_condition_samples_replace_exactly_one_input():
     model, _, _ = make_policy()
     samples = [make_sample(model.config, "full", seed=k) for k in range(4)]
-    for s in samples:
-        s.state = np.random.default_rng(0).normal(size=8)
+    for k, s in enumerate(samples):
+        s.state = np.random.default_rng(k).normal(size=8)
     tasks = np.array([0, 0, 1, 1])
     conds = condition_samples(samples, tasks, seed=0)
     for s, o, n, sh in zip(samples, conds["other_task_video"], conds["no_video"],
@@ -48,6 +51,7 @@ def test_condition_samples_replace_exactly_one_input():
         assert o.observation is s.observation and o.video is not s.video
         assert n.video is None and n.kind == "no_video" and n.observation is s.observation
         assert sh.video is s.video and sh.observation is not s.observation
+        assert not np.array_equal(sh.state, s.state)
         assert np.array_equal(sh.actions, s.actions) and np.array_equal(o.actions, s.actions)
     moved = [next(j for j, t in enumerate(samples) if t.video is o.video)
              for o in conds["other_task_video"]]

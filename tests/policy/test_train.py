@@ -30,7 +30,7 @@ def test_pretrain_posttrain_eval_and_act(policy_project, tmp_path):
                            "action_decoder_context": "act_and_observation"}, random_shift_px=2)
     pre = run_pretrain(params, root)
     assert pre["train_pairs"] > 0 and pre["agent_embodiments"] == ["Panda"]
-    assert pre["train_agent_episodes"] == 3 and "outside init states [1]" in pre["train_data"]
+    assert pre["train_agent_episodes"] == 6 and "outside init states [1]" in pre["train_data"]
     assert (root / "models/pretrain/model.safetensors").exists()
     assert (root / "models/pretrain/tokenizer.json").exists()
     assert not (root / "models/.pretrain.checkpoint").exists()
@@ -56,7 +56,7 @@ def test_pretrain_posttrain_eval_and_act(policy_project, tmp_path):
                 full["action_l1_normalised"] / full["median_l1_normalised"])
             assert "expert_code_accuracy" in full and "expert_code_accuracy" not in m["no_video"]
         assert metrics["models"][name]["seen_heldout"]["agent_episodes"] == 3   # init 1 only
-        assert metrics["models"][name]["unseen"]["agent_episodes"] == 2
+        assert metrics["models"][name]["unseen"]["agent_episodes"] == 3
     assert isinstance(metrics["learned"], bool)
     json.dumps(metrics)
 

@@ -126,9 +126,11 @@ def markdown_table(summary: dict[str, Any], suites: list[str], policy: str,
                                  .get(emb)))
         row += [cell(summary["averages"][run].get(split)) for split in SPLITS]
         lines.append("| " + " | ".join(row) + " |")
+    from vivla.sim.progress import LIFT_M
+
     out = ["# LIBERO evaluation", "", "Success rate (successes/trials run) [95% Wilson interval], "
-           "lifted = share of trials that raised a goal object 3 cm (partial success), per suite, seen and "
-           "unseen tasks.", "", *lines, ""]
+           f"lifted = share of trials that raised a goal object {LIFT_M * 100:.0f} cm (partial "
+           "success), per suite, seen and unseen tasks.", "", *lines, ""]
     out += ["## Per task", "", "| Task | Split | Instruction | " + " | ".join(runs) + " |",
             "|---|---|---|" + "---:|" * len(runs)]
     for task, entry in summary["tasks"].items():

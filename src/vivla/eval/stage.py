@@ -66,12 +66,15 @@ class ExpertVideos:
 
 
 def code_fingerprint() -> str:
-    """Hash of the code that decides a trial's outcome (simulator and the eval protocol)."""
+    """Hash of the code that decides a trial's outcome (simulator, eval protocol, and how
+    the ViVLA policy turns a model's output into executed actions)."""
     import vivla.sim
 
     here = Path(__file__).parent
+    src = here.parent
     files = sorted(Path(vivla.sim.__file__).parent.glob("*.py")) + [
-        here / "protocol.py", here / "runner.py", here / "policies.py"]
+        here / "protocol.py", here / "runner.py", here / "policies.py",
+        src / "policy" / "inference.py", src / "models" / "vivla" / "decoding.py"]
     digest = hashlib.sha256()
     for f in files:
         digest.update(f.name.encode() + b"\0" + f.read_bytes())
@@ -184,7 +187,8 @@ def run_eval_libero(params: Params, root: Path, tracker=None,
                      "settle_steps": params.sim.settle_steps,
                      "max_steps": {s: max_steps_for(s, ev.max_steps) for s in ev.suites},
                      "suite_max_steps": dict(SUITE_MAX_STEPS), "robot": ev.robot,
-                     "conditions": ev.conditions, "expert_embodiments": ev.expert_embodiments},
+                     "conditions": ev.conditions, "seen_conditions": ev.conditions_of("seen"),
+                     "expert_embodiments": ev.expert_embodiments},
         "split": TaskSplit(params.split).record(),
         "trials_resumed": resumed,
         "trials_this_run": len(todo),

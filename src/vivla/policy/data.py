@@ -53,8 +53,9 @@ class PairDataset:
                  agent_embodiments: list[str] | None = None,
                  holdout_init_states: list[int] | None = None, holdout: bool = False,
                  state_key: str = schema.STATE_KEY, random_shift_px: int = 0):
-        """``holdout_init_states``: agent episodes starting from these init states are left
-        out (``holdout=False``, training) or are the only ones kept (``holdout=True``)."""
+        """``holdout_init_states``: training (``holdout=False``) drops every pair whose agent
+        OR expert episode starts from one of these init states, so a held-out scene is never a
+        training input; ``holdout=True`` keeps the pairs whose agent starts from one."""
         path = root / pairs_dir / PAIRS_FILE
         if not path.exists():
             raise FileNotFoundError(f"{path}: missing; run the `pairs` stage first")
@@ -63,10 +64,10 @@ class PairDataset:
         if agent_embodiments:
             pairs = pairs[pairs.agent_embodiment.isin(agent_embodiments)]
         if holdout_init_states or holdout:
-            episodes = pd.read_parquet(root / pairs_dir / EPISODES_FILE)
-            init = episodes.init_state_index.to_numpy()[pairs.agent_row.to_numpy()]
+            init = pd.read_parquet(root / pairs_dir / EPISODES_FILE).init_state_index.to_numpy()
             held = np.isin(init, holdout_init_states or [])
-            pairs = pairs[held if holdout else ~held]
+            agent_held = held[pairs.agent_row.to_numpy()]
+            pairs = pairs[agent_held if holdout else ~(agent_held | held[pairs.expert_row.to_numpy()])]
         what = (f"{split!r} pairs" + (f" with agent embodiment in {agent_embodiments}"
                                       if agent_embodiments else "")
                 + (f" whose agent starts from init states {holdout_init_states}" if holdout else

@@ -86,11 +86,14 @@ def action_metrics(pred: np.ndarray, target: np.ndarray, mask: np.ndarray, media
             "arm_r2": float(r2.mean()), "arm_r2_per_dim": r2.round(4).tolist()}
 
 
-def other_indices(n: int, rng: np.random.Generator, groups: np.ndarray | None = None) -> np.ndarray:
-    """For each of ``n`` samples, a random other sample (of another group when ``groups``)."""
+def other_indices(n: int, rng: np.random.Generator, groups: np.ndarray | None = None,
+                  donor_groups: np.ndarray | None = None) -> np.ndarray:
+    """For each of ``n`` samples, a random other sample; with ``groups``, one whose
+    ``donor_groups`` (default: ``groups``) differs from the sample's group."""
+    donor = groups if donor_groups is None else donor_groups
     out = np.empty(n, dtype=np.int64)
     for i in range(n):
-        allowed = np.flatnonzero(np.arange(n) != i if groups is None else groups != groups[i])
+        allowed = np.flatnonzero(np.arange(n) != i if groups is None else donor != groups[i])
         if not len(allowed):
             raise ValueError(f"sample {i} has no other sample" + ("" if groups is None else
                              " of another task (the split has one task)"))
@@ -98,10 +101,11 @@ def other_indices(n: int, rng: np.random.Generator, groups: np.ndarray | None = 
     return out
 
 
-def condition_samples(samples: list[PolicySample], tasks: np.ndarray, seed: int
-                      ) -> dict[str, list[PolicySample]]:
+def condition_samples(samples: list[PolicySample], tasks: np.ndarray, seed: int,
+                      video_tasks: np.ndarray | None = None) -> dict[str, list[PolicySample]]:
     """The full samples and their input ablations (same targets, one input replaced);
-    ``other_task_video`` only when the samples span two tasks or more."""
+    ``other_task_video`` (a video whose task, ``video_tasks``, is not the sample's) only
+    when the samples span two tasks or more."""
     rng = np.random.default_rng(seed)
     shuffled = other_indices(len(samples), rng)
     out = {
@@ -112,7 +116,7 @@ def condition_samples(samples: list[PolicySample], tasks: np.ndarray, seed: int
                                  for s, j in zip(samples, shuffled, strict=True)],
     }
     if len(set(tasks.tolist())) > 1:
-        other = other_indices(len(samples), rng, tasks)
+        other = other_indices(len(samples), rng, tasks, video_tasks)
         out["other_task_video"] = [replace(s, video=samples[j].video, video_times=samples[j].video_times,
                                            expert_codes=samples[j].expert_codes)
                                    for s, j in zip(samples, other, strict=True)]
@@ -120,14 +124,18 @@ def condition_samples(samples: list[PolicySample], tasks: np.ndarray, seed: int
 
 
 def held_out_samples(data: PairDataset, model: ViVLAForActionPrediction, count: int, seed: int
-                     ) -> tuple[list[PolicySample], np.ndarray]:
-    """``count`` full samples spread over the pairs of ``data``, and each one's task id."""
+                     ) -> tuple[list[PolicySample], np.ndarray, np.ndarray]:
+    """``count`` full samples spread evenly over the pairs of ``data``, each one's task id and the
+    task id of its expert video."""
     stats = (model.action_mean.numpy(), model.action_std.numpy())
     mix = SampleMix(0.0, 0.0, 0.0)
-    samples = [data.sample(step_rng(seed, 0, j), mix, *stats, kind="full", pair=j % len(data))
-               for j in range(count)]
-    tasks = data.pairs.agent_instruction_id.to_numpy()[np.arange(count) % len(data)]
-    return samples, tasks
+    n = len(data)
+    # evenly over the pair table (grouped by agent episode, so over episodes and tasks)
+    rows = np.arange(count) * n // count if count <= n else np.arange(count) % n
+    samples = [data.sample(step_rng(seed, 0, j), mix, *stats, kind="full", pair=int(r))
+               for j, r in enumerate(rows)]
+    return (samples, data.pairs.agent_instruction_id.to_numpy()[rows],
+            data.pairs.expert_instruction_id.to_numpy()[rows])
 
 
 def training_median(data: PairDataset, model: ViVLAForActionPrediction) -> np.ndarray:
@@ -141,13 +149,13 @@ def training_median(data: PairDataset, model: ViVLAForActionPrediction) -> np.nd
 
 def score_split(model: ViVLAForActionPrediction, builder: SequenceBuilder, data: PairDataset,
                 median: np.ndarray, count: int, seed: int) -> dict[str, Any]:
-    samples, tasks = held_out_samples(data, model, count, seed)
+    samples, tasks, video_tasks = held_out_samples(data, model, count, seed)
     target = np.stack([s.actions for s in samples])
     mask = np.stack([s.action_mask for s in samples])
     std, mean = model.action_std.numpy(), model.action_mean.numpy()
     out: dict[str, Any] = {"data": data.description, "samples": len(samples),
                            "agent_episodes": len(data.agent_episodes())}
-    for name, cond in condition_samples(samples, tasks, seed).items():
+    for name, cond in condition_samples(samples, tasks, seed, video_tasks).items():
         p = predict(model, builder, cond)
         res = action_metrics(p["actions"], target, mask, median, std, mean)
         res["agent_code_accuracy"] = float(np.mean(p["agent_hits"]))
@@ -188,7 +196,7 @@ def run_policy_eval(params: Params, root: Path, tracker=None) -> dict[str, Any]:
     final = results["models"]["posttrain"]
     ratios = {split: r["full"]["action_l1_ratio"] for split, r in final.items()}
     results["learned"] = bool(all(v < ev.learned_ratio for v in ratios.values()))
-    # the right video beats both no video and (where there is one) another task's video
+    # the right video beats no video and, where the split has two tasks, another task's video
     results["video_helps"] = bool(final["unseen"]["gains"]["no_video_l1_ratio"] > 0
                                   and final["unseen"]["gains"].get("other_task_video_l1_ratio", 1) > 0)
     if not results["learned"]:

@@ -71,11 +71,14 @@ def dataset(params: Params, root: Path, config: ViVLAConfig, split: str = "seen"
     """Pairs of a split; seen pairs whose agent starts from ``policy.holdout_init_states`` are
     left out (training) or the only ones (``holdout``: held-out scenes of seen tasks)."""
     p = params.policy
+    if holdout and (split != "seen" or not p.holdout_init_states):
+        raise ValueError("held-out scenes need split 'seen' and policy.holdout_init_states "
+                         f"(got split {split!r}, holdout_init_states {p.holdout_init_states})")
     horizon = label_info(root, p.labels)["horizon"]
     held = p.holdout_init_states if split == "seen" else None
     return PairDataset(root, p.pairs, p.labels, config, p.image_key, horizon, p.fps,
                        split=split, agent_embodiments=agent_embodiments,
-                       holdout_init_states=held, holdout=holdout and bool(held),
+                       holdout_init_states=held, holdout=holdout,
                        state_key=p.state_key, random_shift_px=p.random_shift_px if augment else 0)
 
 
@@ -242,7 +245,11 @@ def train_loop(name: str, trainer: PolicyTrainer, ckpt: Path, tracker=None) -> d
 
 def _fingerprint(stage: str, config: ViVLAConfig, policy: PolicyParams, train: PolicyTrainParams,
                  extra: dict | None = None) -> str:
-    return params_hash({"stage": stage, "config": config.to_dict(), "train": train.model_dump(),
+    data = policy.model_dump(include={"pairs", "labels", "image_key", "fps", "holdout_init_states",
+                                      "random_shift_px", "state_key"})
+    # data_workers changes how batches are built, not which: a resume may change it
+    return params_hash({"stage": stage, "config": config.to_dict(),
+                        "train": train.model_dump(exclude={"data_workers"}), "data": data,
                         "mix": policy.mix.model_dump(), "seed": policy.seed, **(extra or {})})
 
 

@@ -33,27 +33,41 @@ def goal_objects(env: Any) -> list[str]:
 
 
 class TaskProgress:
-    """Call ``update()`` after every step of a trial (right after the reset for the start)."""
+    """Call ``update()`` after every step of a trial (right after the reset for the start).
+
+    A measurement is not an outcome: if reading the scene fails, the summary says why and
+    the trial goes on."""
 
     def __init__(self, env: Any):
         from vivla.sim.demonstrator import Scene
 
-        self.scene = Scene(env)
-        self.objects = goal_objects(env)
-        self.start_z = {o: float(self.scene.body_pose(o)[0][2]) for o in self.objects}
+        self.objects: list[str] = []
+        self.error = ""
         self.closest = np.inf
         self.lift = 0.0
+        try:
+            self.scene = Scene(env)
+            self.objects = goal_objects(env)
+            self.start_z = {o: float(self.scene.body_pose(o)[0][2]) for o in self.objects}
+        except Exception as err:  # any failure of the measure is reported, not raised
+            self.objects, self.error = [], f"{type(err).__name__}: {err}"
 
     def update(self) -> None:
-        if not self.objects:
+        if not self.objects or self.error:
             return
-        eef = self.scene.eef_pos()
-        for o in self.objects:
-            pos = self.scene.body_pose(o)[0]
-            self.closest = min(self.closest, float(np.linalg.norm(pos - eef)))
-            self.lift = max(self.lift, float(pos[2]) - self.start_z[o])
+        try:
+            eef = self.scene.eef_pos()
+            for o in self.objects:
+                pos = self.scene.body_pose(o)[0]
+                self.closest = min(self.closest, float(np.linalg.norm(pos - eef)))
+                self.lift = max(self.lift, float(pos[2]) - self.start_z[o])
+        except Exception as err:
+            self.error = f"{type(err).__name__}: {err}"
 
     def summary(self) -> dict[str, Any]:
+        if self.error:
+            return {"goal_objects": self.objects, "closest_approach_m": None, "max_lift_m": None,
+                    "lifted": None, "error": self.error}
         if not self.objects:
             return {"goal_objects": [], "closest_approach_m": None, "max_lift_m": None,
                     "lifted": None}

@@ -1,10 +1,21 @@
 """Parallel decoding = the queries one forward at a time (no cache); the prefix cache is exact."""
 
 import numpy as np
+import pytest
 import torch
 
 from tests.models.vivla.conftest import make_policy, make_sample
 from vivla.models.vivla.decoding import encode_prefix, parallel_decode, token_by_token
+
+# the paper's decoder (ACT states) and the one that also pools the observation and a state
+DECODERS = pytest.mark.parametrize("decoder", [
+    {}, {"action_decoder_context": "act_and_observation", "state_dim": 8}], ids=["act", "obs+state"])
+
+
+def _with_state(model, sample):
+    if model.config.state_dim:
+        sample.state = np.linspace(-1, 1, model.config.state_dim).astype(np.float32)
+    return sample
 
 
 def _reference(model, builder, sample):
@@ -28,18 +39,20 @@ def _reference(model, builder, sample):
                 end = start + i + 2
                 h, _ = model.hidden_states(ids[None, :end], pos[:, None, :end], None, e.vision)
                 states.append(h[0, -1])
-            acts = model.decode_actions(torch.stack(states)[None], None, obs)[0]
+            state = None if sample.state is None else torch.as_tensor(sample.state)[None]
+            acts = model.decode_actions(torch.stack(states)[None], None, obs, state)[0]
     return codes, acts
 
 
 
 
+@DECODERS
 @torch.no_grad()
-def test_parallel_decode_equals_one_query_per_forward_without_cache():
-    model, _, builder = make_policy(seed=1)
-    s = make_sample(model.config, "full", seed=2)
+def test_parallel_decode_equals_one_query_per_forward_without_cache(decoder):
+    model, _, builder = make_policy(seed=1, **decoder)
+    s = _with_state(model, make_sample(model.config, "full", seed=2))
     prefix = encode_prefix(model, builder, s.video, s.video_times)
-    out = parallel_decode(model, builder, [prefix], [s.observation], [s.instruction])
+    out = parallel_decode(model, builder, [prefix], [s.observation], [s.instruction], [s.state])
     # lay the reference out with the sizes the model itself chose
     sizes = out.sizes[0]
     c = model.config
@@ -57,28 +70,30 @@ def test_parallel_decode_equals_one_query_per_forward_without_cache():
     torch.testing.assert_close(torch.from_numpy(out.actions[0]), acts, rtol=1e-4, atol=1e-5)
 
 
+@DECODERS
 @torch.no_grad()
-def test_token_by_token_with_cache_gives_the_parallel_outputs():
-    model, _, builder = make_policy(seed=3)
-    s = make_sample(model.config, "full", seed=4)
+def test_token_by_token_with_cache_gives_the_parallel_outputs(decoder):
+    model, _, builder = make_policy(seed=3, **decoder)
+    s = _with_state(model, make_sample(model.config, "full", seed=4))
     prefix = encode_prefix(model, builder, s.video, s.video_times)
-    par = parallel_decode(model, builder, [prefix], [s.observation], [s.instruction])
-    seq = token_by_token(model, builder, prefix, s.observation, s.instruction)
+    par = parallel_decode(model, builder, [prefix], [s.observation], [s.instruction], [s.state])
+    seq = token_by_token(model, builder, prefix, s.observation, s.instruction, s.state)
     assert np.array_equal(par.expert_codes, seq.expert_codes)
     assert np.array_equal(par.agent_codes, seq.agent_codes)
     np.testing.assert_allclose(par.actions, seq.actions, rtol=1e-4, atol=1e-5)
     assert seq.forwards > par.forwards
 
 
+@DECODERS
 @torch.no_grad()
-def test_batched_step_equals_single_steps_and_is_deterministic():
-    model, _, builder = make_policy(seed=5)
-    samples = [make_sample(model.config, "full", seed=k) for k in range(3)]
+def test_batched_step_equals_single_steps_and_is_deterministic(decoder):
+    model, _, builder = make_policy(seed=5, **decoder)
+    samples = [_with_state(model, make_sample(model.config, "full", seed=k)) for k in range(3)]
     prefixes = [encode_prefix(model, builder, s.video, s.video_times) for s in samples]
     batched = parallel_decode(model, builder, prefixes, [s.observation for s in samples],
-                              [s.instruction for s in samples])
+                              [s.instruction for s in samples], [s.state for s in samples])
     for k, (s, p) in enumerate(zip(samples, prefixes, strict=True)):
-        one = parallel_decode(model, builder, [p], [s.observation], [s.instruction])
+        one = parallel_decode(model, builder, [p], [s.observation], [s.instruction], [s.state])
         width = one.agent_codes.shape[1]
         assert np.array_equal(batched.agent_codes[k, :width], one.agent_codes[0])
         np.testing.assert_allclose(batched.actions[k], one.actions[0], rtol=1e-4, atol=1e-5)

@@ -148,7 +148,8 @@ def test_action_path_fits_actions_only_the_observation_determines(context):
     batch = collate([builder.encode(s) for s in _square_samples(model.config, state=True)],
                     model.token_ids.pad)
     median = (batch["actions"] - batch["actions"].median(0).values).abs().mean().item()
-    opt = torch.optim.AdamW(parameter_groups(model, PolicyTrainParams(lr=1e-4, action_decoder_lr=1e-3)))
+    opt = torch.optim.AdamW(parameter_groups(model, PolicyTrainParams(lr=1e-4, action_decoder_lr=1e-3)),
+                            weight_decay=0.0)          # the pipeline's
     steps = 200 if context == "act_and_observation" else 400
     for _ in range(steps):
         out = model(**batch)
