@@ -43,7 +43,10 @@ def build_parser() -> argparse.ArgumentParser:
     p_params.add_argument("file", nargs="?", default=None)
     p_data = sub.add_parser("data", help="inspect, import and export episode stores")
     data_sub = p_data.add_subparsers(dest="action", metavar="ACTION", required=True)
-    for action, help_text in (("info", "counts as JSON"), ("sheet", "contact-sheet PNG (--out)")):
+    for action, help_text in (("info", "counts as JSON"), ("sheet", "contact-sheet PNG (--out)"),
+                              ("verify", "check the files against the checksums recorded when "
+                                         "the store was written and read every row (exit 1 on "
+                                         "any problem)")):
         p = data_sub.add_parser(action, help=help_text, description=help_text)
         p.add_argument("store", help="path of the store folder")
         p.add_argument("--out", default=None, help="PNG path for 'sheet' (default: STORE.png)")
@@ -220,6 +223,10 @@ def main(argv: list[str] | None = None) -> int:
 
                     out = args.out or f"{str(args.store).rstrip('/')}.png"
                     print(contact_sheet(store, out))
+                elif args.action == "verify":
+                    report = store.verify()
+                    print(json.dumps(report, indent=2))
+                    return 0 if report["ok"] else 1
                 else:
                     print(json.dumps(_info(store, args), indent=2))
             except StoreError as err:

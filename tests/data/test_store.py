@@ -209,3 +209,58 @@ def test_not_a_store(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(StoreError, match="meta/info.json: missing"):
         EpisodeStore(tmp_path / "empty")
+
+
+# ---- vivla data verify: checksums recorded at finalize, every row read -------------------------
+
+def _zero_middle(path, n=64):
+    data = bytearray(path.read_bytes())
+    mid = len(data) // 2
+    data[mid:mid + n] = bytes(n)
+    path.write_bytes(bytes(data))
+
+
+def test_a_finalized_store_verifies(tmp_path, episodes):
+    store = write(tmp_path / "store", episodes)
+    report = store.verify()
+    assert report["ok"] and report["problems"] == []
+    assert report["frames_decoded"] == 2 * 21 and report["rows"] == 21
+    recorded = json.loads((store.root / schema.CHECKSUMS_PATH).read_text())
+    assert schema.INFO_PATH in recorded and schema.DATA_PATH.format(chunk_index=0,
+                                                                      file_index=0) in recorded
+    assert report["checksums"] == f"{len(recorded)} files checked"
+
+
+def test_zeros_in_the_middle_of_a_data_file_are_found_and_named(tmp_path, episodes):
+    root = tmp_path / "store"
+    write(root, episodes)
+    path = root / schema.DATA_PATH.format(chunk_index=0, file_index=0)
+    _zero_middle(path)
+    store = EpisodeStore(root)  # the footer is intact: opening alone cannot tell
+    report = store.verify()
+    assert not report["ok"]
+    assert f"{path}: content differs from the checksum recorded at finalize" in report["problems"]
+    # Reading the damaged rows fails with the file, the episode and the field named.
+    errors = []
+    for i in range(len(store)):
+        for key in (AGENT, WRIST, "action", "observation.state"):
+            try:
+                store.read_frames(i, key) if key in (AGENT, WRIST) else store.read_vectors(i, key)
+            except StoreError as err:
+                errors.append(str(err))
+    assert errors, "the zeroed bytes went unnoticed by every read"
+    assert all(e.startswith(f"{path}: episode ") and "field '" in e for e in errors)
+
+
+def test_verify_reports_missing_and_foreign_files_and_stores_without_checksums(tmp_path,
+                                                                               episodes):
+    root = tmp_path / "store"
+    store = write(root, episodes)
+    (root / schema.STATS_PATH).unlink()
+    (root / "notes.txt").write_text("x")
+    problems = store.verify()["problems"]
+    assert f"{root / schema.STATS_PATH}: missing (recorded at finalize)" in problems
+    assert f"{root / 'notes.txt'}: not part of the store as finalized" in problems
+    (root / schema.CHECKSUMS_PATH).unlink()
+    report = store.verify()
+    assert report["ok"] and report["checksums"].startswith("none recorded")

@@ -36,6 +36,8 @@ TASKS_PATH = "meta/tasks.parquet"
 EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
+# vivla's own: sha256 of every other file, recorded at finalize (`vivla data verify`)
+CHECKSUMS_PATH = "meta/checksums.json"
 
 # Simulator camera name -> feature key in the store.
 CAMERA_FEATURES = {

@@ -14,8 +14,10 @@ and names the file and field that is wrong.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
+import logging
 import shutil
 from collections import OrderedDict
 from pathlib import Path
@@ -27,9 +29,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from PIL import Image
 
-from vivla.atomic import atomic_directory, write_bytes_atomic, write_json_atomic
+from vivla.atomic import atomic_directory, write_bytes_atomic, write_json_atomic, write_text_atomic
 from vivla.data import schema
 from vivla.data.episode import Episode
+
+log = logging.getLogger(__name__)
 
 
 class StoreError(ValueError):
@@ -139,18 +143,37 @@ class EpisodeStoreWriter:
     ``add(episode, key)`` persists one episode under a caller-chosen unique key
     (so a resumed job can skip work: ``has(key)``). ``finalize()`` orders the
     episodes by key, writes the LeRobot v3 layout and swaps it onto ``root``.
+
+    ``fingerprint`` names what the episodes are made from (inputs, params, code):
+    a partial folder left by a job with another fingerprint, or with none, is
+    discarded with a warning instead of being merged into this store. Writers
+    that only add shards for a job that stamped the folder (worker processes)
+    pass none.
     """
 
+    FINGERPRINT_FILE = "fingerprint"
+
     def __init__(self, root: str | Path, fps: float, robot_type: str | None = None,
-                 resume: bool = True):
+                 resume: bool = True, fingerprint: str | None = None):
         self.root = Path(root)
         self.fps = float(fps)
         self.robot_type = robot_type
         self.partial = self.root.parent / f"{self.root.name}.partial"
         self._shards = self.partial / "shards"
+        stamp = self.partial / self.FINGERPRINT_FILE
+        if self.partial.exists() and resume and fingerprint is not None:
+            found = stamp.read_text().strip() if stamp.exists() else None
+            if found != fingerprint:
+                log.warning("%s: left by a run of other inputs or params (fingerprint %s, this "
+                            "run %s): starting over instead of resuming from its %d episode(s)",
+                            self.partial, found or "none", fingerprint,
+                            len(list(self._shards.glob("*.parquet"))))
+                resume = False
         if not resume and self.partial.exists():
             shutil.rmtree(self.partial)
         self._shards.mkdir(parents=True, exist_ok=True)
+        if fingerprint is not None:
+            write_text_atomic(stamp, fingerprint)
         self._features_file = self.partial / "features.json"
         self.features = (json.loads(self._features_file.read_text())
                          if self._features_file.exists() else None)
@@ -291,6 +314,21 @@ class EpisodeStoreWriter:
             "features": self.features,
         }
         write_json_atomic(out / schema.INFO_PATH, info)
+        write_json_atomic(out / schema.CHECKSUMS_PATH, file_checksums(out))
+
+
+def file_checksums(root: Path) -> dict[str, str]:
+    """sha256 of every file of a store but the checksums file, by path relative to ``root``."""
+    out = {}
+    for path in sorted(p for p in root.rglob("*") if p.is_file()):
+        rel = path.relative_to(root).as_posix()
+        if rel != schema.CHECKSUMS_PATH:
+            digest = hashlib.sha256()
+            with open(path, "rb") as f:
+                for block in iter(lambda: f.read(1 << 20), b""):
+                    digest.update(block)
+            out[rel] = digest.hexdigest()
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -447,10 +485,7 @@ class EpisodeStore:
         k = (chunk, file)
         if k not in self._cache:
             path = self.data_file(chunk, file)
-            try:
-                self._cache[k] = pq.read_table(path, memory_map=True)
-            except Exception as err:
-                raise StoreError(f"{path}: unreadable parquet ({err})") from None
+            self._cache[k] = pq.read_table(path, memory_map=True)  # errors: see _column
             while len(self._cache) > self._cache_files:
                 self._cache.popitem(last=False)
         self._cache.move_to_end(k)
@@ -462,10 +497,18 @@ class EpisodeStore:
         start = ep["dataset_from_index"] - self._file_start[k]
         return self._table(*k).slice(start, ep["length"])
 
+    def _where(self, episode_index: int, key: str) -> str:
+        ep = self.episodes[episode_index]
+        path = self.data_file(ep["data/chunk_index"], ep["data/file_index"])
+        return f"{path}: episode {episode_index}, field '{key}'"
+
     def _column(self, episode_index: int, key: str) -> pa.Array:
         if key not in self.features:
             raise KeyError(f"{self.root}: no feature '{key}'; features: {', '.join(self.features)}")
-        return self._rows(episode_index).column(key).combine_chunks()
+        try:
+            return self._rows(episode_index).column(key).combine_chunks()
+        except Exception as err:  # pyarrow raises several types for corrupt data
+            raise StoreError(f"{self._where(episode_index, key)}: unreadable ({err})") from None
 
     def read_vectors(self, episode_index: int, key: str,
                      frames: np.ndarray | list[int] | None = None) -> np.ndarray:
@@ -480,7 +523,14 @@ class EpisodeStore:
         """(N, H, W, 3) uint8 frames of an image feature (all frames or the given indices)."""
         col = self._column(episode_index, key).field("bytes")
         idx = range(len(col)) if frames is None else frames
-        return np.stack([decode_png(col[int(i)].as_py()) for i in idx])
+        out = []
+        for i in idx:
+            try:
+                out.append(decode_png(col[int(i)].as_py()))
+            except Exception as err:  # PIL raises OSError, ValueError, SyntaxError, ...
+                raise StoreError(f"{self._where(episode_index, key)}, frame {int(i)}: the image "
+                                 f"does not decode ({type(err).__name__}: {err})") from None
+        return np.stack(out)
 
     def episode_meta(self, episode_index: int) -> dict[str, Any]:
         return self.episodes[episode_index]
@@ -498,6 +548,50 @@ class EpisodeStore:
             extra=extra,
             **meta,
         )
+
+    def verify(self, max_problems: int = 50) -> dict[str, Any]:
+        """Check the files against the checksums recorded at finalize, then read every row of
+        every field (images decoded, numbers finite). Returns a report; ``ok`` is false when
+        any problem was found (the first ``max_problems`` are listed, each naming its file)."""
+        problems: list[str] = []
+        recorded_file = self.root / schema.CHECKSUMS_PATH
+        if recorded_file.exists():
+            recorded = json.loads(recorded_file.read_text())
+            found = file_checksums(self.root)
+            for rel in sorted(set(recorded) | set(found)):
+                if rel not in found:
+                    problems.append(f"{self.root / rel}: missing (recorded at finalize)")
+                elif rel not in recorded:
+                    problems.append(f"{self.root / rel}: not part of the store as finalized")
+                elif found[rel] != recorded[rel]:
+                    problems.append(f"{self.root / rel}: content differs from the checksum "
+                                    "recorded at finalize")
+            checksums = f"{len(recorded)} files checked"
+        else:
+            checksums = "none recorded (written before checksums, or by another tool)"
+        frames = 0
+        for i in range(len(self)):
+            for key, feat in self.features.items():
+                try:
+                    if feat["dtype"] in ("image", "video"):
+                        frames += len(self.read_frames(i, key))
+                    elif feat["dtype"].startswith("float"):
+                        values = self._column(i, key)
+                        if values.null_count:
+                            raise StoreError(f"{self._where(i, key)}: {values.null_count} "
+                                             "missing values")
+                        arr = (values.flatten() if pa.types.is_fixed_size_list(values.type)
+                               else values).to_numpy(zero_copy_only=False)
+                        if not np.isfinite(arr).all():
+                            raise StoreError(f"{self._where(i, key)}: non-finite values")
+                    else:
+                        self._column(i, key)
+                except StoreError as err:
+                    problems.append(str(err))
+        return {"store": str(self.root), "episodes": len(self),
+                "rows": self.info["total_frames"], "frames_decoded": frames,
+                "checksums": checksums, "problems": problems[:max_problems],
+                "problem_count": len(problems), "ok": not problems}
 
     def summary(self) -> dict[str, Any]:
         """Counts of episodes, frames, tasks, embodiments and splits."""

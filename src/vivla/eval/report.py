@@ -4,15 +4,13 @@ from __future__ import annotations
 
 import io
 import math
-import os
-import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from vivla.atomic import write_bytes_atomic
+from vivla.atomic import atomic_file, write_bytes_atomic
 from vivla.eval.records import TrialRecord
 
 SUITE_TITLES = {"libero_spatial": "Spatial", "libero_object": "Object", "libero_goal": "Goal",
@@ -225,14 +223,6 @@ def write_mp4(path: str | Path, frames: np.ndarray, fps: float) -> Path:
     """An H.264 MP4 (pyav), written under a temporary name and renamed into place."""
     import imageio.v3 as iio
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".mp4", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_file(path, suffix=".mp4") as tmp:
         iio.imwrite(tmp, frames, plugin="pyav", codec="libx264", fps=fps)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return Path(path)

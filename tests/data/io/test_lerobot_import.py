@@ -10,7 +10,6 @@ from tests.data.io.conftest import FRONT, LR_FPS, LR_TASKS, SIDE, lerobot_episod
 from vivla.data import schema
 from vivla.data.io import InputError
 from vivla.data.io.lerobot_import import import_lerobot, parse_camera_mapping
-from vivla.data.store import EpisodeStoreWriter
 
 AGENT = schema.CAMERA_FEATURES["agentview"]
 WRIST = schema.CAMERA_FEATURES["robot0_eye_in_hand"]
@@ -60,23 +59,37 @@ def test_video_without_pyav_names_the_feature(tmp_path, monkeypatch):
     assert_no_output(out)
 
 
-def test_flags_override_and_resume(tmp_path, lerobot_dir):
+def test_flags_override_and_resume(tmp_path, lerobot_dir, monkeypatch):
     root, eps = lerobot_dir
     out = tmp_path / "store"
     import vivla.data.io.lerobot_import as mod
 
-    folder = mod.LeRobotFolder(root)
-    cams = mod.resolve_cameras(folder, {FRONT: "agentview"})
-    widths = {schema.STATE_KEY: 8, schema.ACTION_KEY: 7}
-    first = mod.load_episode(folder, folder.episodes[0], cams, schema.STATE_KEY,
-                             schema.ACTION_KEY, [], widths, 1e-3,
-                             {"embodiment": "UR5e", "role": "expert", "suite": "s", "split": "x"})
-    EpisodeStoreWriter(out, fps=LR_FPS).add(first, "ep000000")
-    store = import_lerobot(root, out, cameras={FRONT: "observation.images.agentview"},
-                           embodiment="UR5e", role="expert", suite="s", split="x")
+    calls = []
+    real = mod.load_episode
+
+    def load(src, ep, *a, **k):
+        calls.append(int(ep["episode_index"]))
+        if calls == [0, 1]:
+            raise KeyboardInterrupt  # the first run stops after writing episode 0
+        return real(src, ep, *a, **k)
+
+    monkeypatch.setattr(mod, "load_episode", load)
+    flags = {"cameras": {FRONT: "observation.images.agentview"}, "embodiment": "UR5e",
+             "role": "expert", "suite": "s", "split": "x"}
+    with pytest.raises(KeyboardInterrupt):
+        import_lerobot(root, out, **flags)
+    store = import_lerobot(root, out, **flags)
+    assert calls == [0, 1, 1]  # the resume read episode 1 alone
     assert len(store) == 2 and store.image_keys == [AGENT]
     assert {(e["vivla/embodiment"], e["vivla/role"], e["vivla/suite"], e["vivla/split"])
             for e in store.episodes} == {("UR5e", "expert", "s", "x")}
+
+
+def test_output_inside_the_input_folder_is_refused(tmp_path, lerobot_dir):
+    root, _ = lerobot_dir
+    with pytest.raises(InputError, match="inside the input folder"):
+        import_lerobot(root, root / "sub")
+    assert not (root / "sub").exists() and not (root / "sub.partial").exists()
 
 
 def test_parse_camera_mapping():

@@ -46,23 +46,64 @@ def test_flags_and_resume(tmp_path, libero_file, monkeypatch):
     other = write_libero(tmp_path / "misc" / "other_demo.hdf5", {"demo_3": libero_demo(rng, 3)},
                          task="open the drawer", bddl="x/other.bddl")
     out = tmp_path / "store"
-    # A previous run that stopped after one episode left its shard in out.partial/.
-    header = mod.read_header(other)
-    writer = EpisodeStoreWriter(out, fps=20)
-    writer.add(mod.load_demo(header, "demo_3", embodiment="UR5e", role="expert", split="seen"),
-               mod.episode_key(header, "demo_3"))
+    flags = {"embodiment": "UR5e", "role": "expert", "split": "seen"}
     calls = []
     real = mod.load_demo
-    monkeypatch.setattr(mod, "load_demo", lambda *a, **k: calls.append(a[1]) or real(*a, **k))
-    store = import_libero_hdf5([path, other], out, embodiment="UR5e", role="expert",
-                               split="seen")
-    assert calls == ["demo_0", "demo_1"]  # the shard of demo_3 was reused
+
+    def load(header, demo, *a, **k):
+        calls.append(demo)
+        if demo == "demo_3" and calls.count(demo) == 1:
+            raise KeyboardInterrupt  # the first run stops after writing demo_0 and demo_1
+        return real(header, demo, *a, **k)
+
+    monkeypatch.setattr(mod, "load_demo", load)
+    with pytest.raises(KeyboardInterrupt):
+        import_libero_hdf5([path, other], out, **flags)
+    assert not out.exists() and out.with_name("store.partial").exists()
+    store = import_libero_hdf5([path, other], out, **flags)
+    assert calls == ["demo_0", "demo_1", "demo_3", "demo_3"]  # the resume read demo_3 alone
     assert len(store) == 3 and store.tasks == ["open the drawer", LIBERO_TASK]
     ep = store.load_episode(0)  # keys sort by file name: other_demo first
     assert (ep.embodiment, ep.role, ep.split, ep.suite, ep.suite_task_index) == \
         ("UR5e", "expert", "seen", "", -1)
     with pytest.raises(InputError, match="already exists"):
         import_libero_hdf5([path], out)
+
+
+@pytest.mark.parametrize("left_by", ["other inputs", "other flags", "an unknown writer"])
+def test_a_partial_of_another_import_is_started_over(tmp_path, libero_file, monkeypatch,
+                                                     caplog, left_by):
+    path, _ = libero_file
+    rng = np.random.default_rng(6)
+    other = write_libero(tmp_path / "misc" / "other_demo.hdf5",
+                         {"demo_3": libero_demo(rng, 3), "demo_4": libero_demo(rng, 4)},
+                         task="open the drawer", bddl="x/other.bddl")
+    out = tmp_path / "store"
+    if left_by == "an unknown writer":
+        header = mod.read_header(other)
+        EpisodeStoreWriter(out, fps=20).add(mod.load_demo(header, "demo_3"),
+                                            mod.episode_key(header, "demo_3"))
+    else:
+        real = mod.load_demo
+
+        def load(header, demo, *a, **k):
+            if demo in ("demo_4", "demo_1"):
+                raise KeyboardInterrupt  # stops after writing demo_3 or demo_0
+            return real(header, demo, *a, **k)
+
+        monkeypatch.setattr(mod, "load_demo", load)
+        with pytest.raises(KeyboardInterrupt):
+            if left_by == "other inputs":
+                import_libero_hdf5([other], out)
+            else:
+                import_libero_hdf5([path], out, embodiment="UR5e")
+        monkeypatch.setattr(mod, "load_demo", real)
+    with caplog.at_level("WARNING", logger="vivla.data.store"):
+        store = import_libero_hdf5([path], out)
+    assert len(store) == 2 and store.tasks == [LIBERO_TASK]
+    assert {store.load_episode(i).embodiment for i in range(2)} == {"Panda"}
+    assert "store.partial: left by a run of other inputs or params" in caplog.text
+    assert "starting over" in caplog.text
 
 
 def test_quaternion_orientation_is_converted():

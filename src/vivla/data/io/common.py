@@ -1,10 +1,14 @@
-"""What the importers share: the input error and the write-through-the-store-writer loop."""
+"""What the importers share: the input error, the inputs' fingerprint and the
+write-through-the-store-writer loop."""
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 from collections.abc import Callable, Iterable
 from pathlib import Path
+from typing import Any
 
 from vivla.data.episode import Episode
 from vivla.data.store import EpisodeStore, EpisodeStoreWriter, StoreError
@@ -23,22 +27,41 @@ def check_output(out: Path, overwrite: bool, inputs: Iterable[Path] = ()) -> Non
         src = Path(src).resolve()
         if out.resolve() == src or out.resolve() in src.parents:
             raise InputError(f"{out}: output would overwrite the input {src}")
+        if src.is_dir() and src in out.resolve().parents:
+            raise InputError(f"{out}: output would be written inside the input folder {src}")
     if out.exists() and not overwrite:
         raise InputError(f"{out}: already exists (pass overwrite=True / --overwrite to replace it)")
 
 
+def input_fingerprint(inputs: Iterable[Path], options: dict[str, Any]) -> str:
+    """What an import is made from: every input file (path, size, modification time;
+    a folder by the files under it) and the import's options. An interrupted import
+    resumes only into a run with the same fingerprint."""
+    digest = hashlib.sha256(json.dumps(options, sort_keys=True, default=str).encode())
+    for src in inputs:
+        src = Path(src).resolve()
+        for f in sorted(src.rglob("*")) if src.is_dir() else [src]:
+            if f.is_file():
+                st = f.stat()
+                digest.update(f"{f}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+    return digest.hexdigest()[:16]
+
+
 def write_episodes(episodes: Iterable[tuple[str, Callable[[], Episode]]], out: str | Path,
-                   fps: float, robot_type: str | None, resume: bool = True) -> EpisodeStore:
+                   fps: float, robot_type: str | None, fingerprint: str,
+                   resume: bool = True) -> EpisodeStore:
     """Add episodes through ``EpisodeStoreWriter`` and finalize the store atomically.
 
     ``episodes`` yields ``(key, load)`` pairs; ``load()`` is only called for a key
     the writer does not have yet, so a re-run of an interrupted import resumes
-    from ``<out>.partial/`` without reading those episodes again. An error about
+    from ``<out>.partial/`` without reading those episodes again (a partial folder
+    of another ``fingerprint``, see ``input_fingerprint``, is started over). An error about
     the input (``InputError``, any ``StoreError`` or ``ValueError``) discards the
     partial folder, so bad input leaves nothing behind; any other exception
     (an interrupt, a full disk) keeps it for the resume.
     """
-    writer = EpisodeStoreWriter(out, fps=fps, robot_type=robot_type, resume=resume)
+    writer = EpisodeStoreWriter(out, fps=fps, robot_type=robot_type, resume=resume,
+                                fingerprint=fingerprint)
     try:
         skipped = 0
         for key, load in episodes:

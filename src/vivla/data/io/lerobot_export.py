@@ -40,7 +40,7 @@ import pyarrow.parquet as pq
 from vivla.atomic import atomic_directory, write_json_atomic
 from vivla.data import schema
 from vivla.data.io.common import check_output
-from vivla.data.store import EpisodeStore
+from vivla.data.store import EpisodeStore, StoreError, file_checksums
 
 log = logging.getLogger(__name__)
 
@@ -100,6 +100,11 @@ def export_lerobot(store: str | Path | EpisodeStore, out: str | Path, *,
     st = store if isinstance(store, EpisodeStore) else EpisodeStore(store)
     out = Path(out)
     check_output(out, overwrite, [st.root])
+    report = st.verify()  # never copy damaged bytes into a dataset other tools will trust
+    if not report["ok"]:
+        raise StoreError(f"{st.root}: does not verify, nothing exported ({report['problem_count']} "
+                         f"problem(s); `vivla data verify {st.root}` lists them): "
+                         + "; ".join(report["problems"][:3]))
     if st.info["data_path"] != schema.DATA_PATH:
         raise ValueError(f"{st.root / schema.INFO_PATH}: key 'data_path' is "
                          f"{st.info['data_path']!r}, expected {schema.DATA_PATH!r}")
@@ -128,6 +133,7 @@ def export_lerobot(store: str | Path | EpisodeStore, out: str | Path, *,
         stats.update(_index_stats(st))
         write_json_atomic(tmp / schema.STATS_PATH, stats)
         write_json_atomic(tmp / schema.INFO_PATH, lerobot_info(st))
+        write_json_atomic(tmp / schema.CHECKSUMS_PATH, file_checksums(tmp))
         back = EpisodeStore(tmp)  # the export must read back as a valid store
         if len(back) != len(st) or back.info["total_frames"] != st.info["total_frames"]:
             raise ValueError(f"{out}: export read back {len(back)} episodes, expected {len(st)}")

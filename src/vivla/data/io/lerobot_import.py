@@ -37,7 +37,7 @@ from PIL import Image
 
 from vivla.data import schema
 from vivla.data.episode import Episode
-from vivla.data.io.common import InputError, check_output, write_episodes
+from vivla.data.io.common import InputError, check_output, input_fingerprint, write_episodes
 from vivla.data.store import EpisodeStore
 
 log = logging.getLogger(__name__)
@@ -450,7 +450,9 @@ def import_lerobot(folder: str | Path, out: str | Path, *, cameras: Mapping[str,
         jobs.append((f"ep{int(ep['episode_index']):06d}",
                      functools.partial(load_episode, src, ep, cams, state_key, action_key,
                                        list(extra_keys), widths, tolerance_s, ep_meta)))
+    options = {"cameras": cams, "state_key": state_key, "action_key": action_key,
+               "extra_keys": list(extra_keys), "meta": meta, "tolerance_s": tolerance_s}
     store = write_episodes(jobs, out, fps=src.fps, robot_type=src.info.get("robot_type"),
-                           resume=resume)
+                           fingerprint=input_fingerprint([src.root], options), resume=resume)
     log.info("%s: imported %d episodes from %s", out, len(jobs), src.root)
     return store

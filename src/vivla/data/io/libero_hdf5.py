@@ -40,7 +40,7 @@ import numpy as np
 
 from vivla.data import schema
 from vivla.data.episode import Episode
-from vivla.data.io.common import InputError, check_output, write_episodes
+from vivla.data.io.common import InputError, check_output, input_fingerprint, write_episodes
 from vivla.data.store import EpisodeStore
 
 log = logging.getLogger(__name__)
@@ -303,6 +303,8 @@ def import_libero_hdf5(files: Sequence[str | Path], out: str | Path, *,
     meta = {"embodiment": embodiment, "role": role, "suite": suite, "split": split}
     jobs = [(episode_key(h, d), functools.partial(load_demo, h, d, cameras, flip, **meta))
             for h in headers for d in h.demos]
-    store = write_episodes(jobs, out, fps=rate, robot_type=embodiment, resume=resume)
+    options = {"cameras": cameras, "flip": flip, "fps": rate, "meta": meta}
+    store = write_episodes(jobs, out, fps=rate, robot_type=embodiment,
+                           fingerprint=input_fingerprint(paths, options), resume=resume)
     log.info("%s: imported %d demos from %d LIBERO files", out, len(jobs), len(headers))
     return store

@@ -268,14 +268,8 @@ def run_demos(params: Params, root: Path, tracker=None) -> dict[str, Any]:
     fingerprint = params_hash({"demos": d.model_dump(mode="json"),
                                "sim": params.sim.model_dump(mode="json"),
                                "code": code_fingerprint()})
-    robot_type = store_robot_type(params)
-    writer = EpisodeStoreWriter(root / d.output, fps=params.sim.control_freq, robot_type=robot_type)
-    stamp = writer.partial / "params_hash"
-    if stamp.exists() and stamp.read_text() != fingerprint:
-        writer.discard()
-        writer = EpisodeStoreWriter(root / d.output, fps=params.sim.control_freq,
-                                    robot_type=robot_type)
-    write_text_atomic(stamp, fingerprint)
+    writer = EpisodeStoreWriter(root / d.output, fps=params.sim.control_freq,
+                                robot_type=store_robot_type(params), fingerprint=fingerprint)
     t0 = time.perf_counter()
     records: list[AttemptRecord] = []
     bar = tqdm(total=len(jobs), desc="demos (tasks)", unit="task")
