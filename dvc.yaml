@@ -1,103 +1,127 @@
 # The pipeline DAG. Each stage is `vivla <stage>` (src/vivla/stages.py); params
-# come from params.yaml; metrics files are small and committed (cache: false).
+# come from params.yaml, and so do the output paths (${...}: DVC templating, so a
+# path is written once). A stage depends on every package folder its code imports
+# (tests/test_dvc_pipeline.py derives the imports and checks them). Metrics files
+# are small and committed (cache: false).
 stages:
   demos:
     cmd: vivla demos
     deps:
-      - src/vivla/data/sources/scripted_demos.py
-      - src/vivla/data/store.py
-      - src/vivla/data/episode.py
-      - src/vivla/data/contact_sheet.py
+      - src/vivla/__init__.py
+      - src/vivla/atomic.py
+      - src/vivla/config.py
+      - src/vivla/data
       - src/vivla/sim
     params:
       - sim
       - demos
     outs:
-      - data/demos
-      - reports/demos_success.md:
+      - ${demos.output}
+      - ${demos.success_table}:
           cache: false
     plots:
-      - reports/demos_contact_sheet.png
+      - ${demos.contact_sheet}
     metrics:
       - metrics/demos.json:
           cache: false
   pairs:
     cmd: vivla pairs
     deps:
-      - src/vivla/data/pairs.py
-      - src/vivla/data/pairing.py
-      - src/vivla/data/embedding.py
-      - src/vivla/data/split.py
-      - data/demos
+      - src/vivla/__init__.py
+      - src/vivla/atomic.py
+      - src/vivla/config.py
+      - src/vivla/data
+      - src/vivla/sim
+      - ${demos.output}
     params:
       - split
       - pairs
     outs:
-      - data/pairs
-      - reports/pairs_cross_task.md:
+      - ${pairs.output}
+      - ${pairs.report}:
           cache: false
     plots:
-      - reports/pairs_similarity.png
+      - ${pairs.histogram}
     metrics:
       - metrics/pairs.json:
           cache: false
   lat_train:
     cmd: vivla lat_train
     deps:
-      - src/vivla/latent/train.py
-      - src/vivla/latent/data.py
-      - src/vivla/models/latent_action
+      - src/vivla/__init__.py
+      - src/vivla/atomic.py
+      - src/vivla/config.py
+      - src/vivla/data
+      - src/vivla/latent
+      - src/vivla/models
+      - src/vivla/sim
       - src/vivla/training
-      - data/demos
-      - data/pairs
+      - ${demos.output}
+      - ${lat.pairs}
     params:
       - lat
     outs:
-      - models/lat
+      - ${lat.output}
     metrics:
       - metrics/lat_train.json:
           cache: false
   lat_eval:
     cmd: vivla lat_eval
     deps:
-      - src/vivla/latent/evaluate.py
-      - src/vivla/latent/data.py
-      - models/lat
-      - data/demos
-      - data/pairs
+      - src/vivla/__init__.py
+      - src/vivla/atomic.py
+      - src/vivla/config.py
+      - src/vivla/data
+      - src/vivla/latent
+      - src/vivla/models
+      - src/vivla/sim
+      - ${lat.output}
+      - ${demos.output}
+      - ${lat.pairs}
     params:
       - lat
     plots:
-      - reports/lat/reconstructions.png
-      - reports/lat/transfer.png
-      - reports/lat/latent_space.png
+      - ${lat.report_dir}/reconstructions.png
+      - ${lat.report_dir}/transfer.png
+      - ${lat.report_dir}/latent_space.png
     metrics:
       - metrics/lat.json:
           cache: false
   lat_label:
     cmd: vivla lat_label
     deps:
-      - src/vivla/latent/label.py
-      - models/lat
-      - data/demos
-      - data/pairs
+      - src/vivla/__init__.py
+      - src/vivla/atomic.py
+      - src/vivla/config.py
+      - src/vivla/data
+      - src/vivla/latent
+      - src/vivla/models
+      - src/vivla/sim
+      - ${lat.output}
+      - ${demos.output}
+      - ${lat.pairs}
     params:
       - lat
     outs:
-      - data/lat_labels
+      - ${lat.labels}
     metrics:
       - metrics/lat_label.json:
           cache: false
   pretrain:
     cmd: ${policy.launcher} pretrain   # params.yaml policy.launcher (torchrun at the paper scale)
     deps:
-      - src/vivla/models/vivla
-      - src/vivla/policy/data.py
-      - src/vivla/policy/train.py
+      - src/vivla/__init__.py
+      - src/vivla/atomic.py
+      - src/vivla/config.py
+      - src/vivla/data
+      - src/vivla/latent
+      - src/vivla/models
+      - src/vivla/policy
+      - src/vivla/sim
       - src/vivla/training
-      - data/demos
-      - data/pairs
-      - data/lat_labels
+      - ${demos.output}
+      - ${policy.pairs}
+      - ${policy.labels}
     params:
       - policy.pairs
       - policy.labels
@@ -111,21 +135,26 @@ stages:
       - policy.pretrain
       - policy.seed
     outs:
-      - models/pretrain
+      - ${policy.pretrain.output}
     metrics:
       - metrics/pretrain.json:
           cache: false
   posttrain:
     cmd: ${policy.launcher} posttrain
     deps:
-      - src/vivla/models/vivla
-      - src/vivla/policy/data.py
-      - src/vivla/policy/train.py
+      - src/vivla/__init__.py
+      - src/vivla/atomic.py
+      - src/vivla/config.py
+      - src/vivla/data
+      - src/vivla/latent
+      - src/vivla/models
+      - src/vivla/policy
+      - src/vivla/sim
       - src/vivla/training
-      - models/pretrain
-      - data/demos
-      - data/pairs
-      - data/lat_labels
+      - ${policy.pretrain.output}
+      - ${demos.output}
+      - ${policy.pairs}
+      - ${policy.labels}
     params:
       - policy.holdout_init_states
       - policy.random_shift_px
@@ -134,22 +163,27 @@ stages:
       - policy.posttrain
       - policy.seed
     outs:
-      - models/posttrain
+      - ${policy.posttrain.output}
     metrics:
       - metrics/posttrain.json:
           cache: false
   policy_eval:
     cmd: vivla policy_eval
     deps:
-      - src/vivla/policy/evaluate.py
-      - src/vivla/policy/data.py
-      - src/vivla/policy/train.py
-      - src/vivla/models/vivla
-      - models/pretrain
-      - models/posttrain
-      - data/demos
-      - data/pairs
-      - data/lat_labels
+      - src/vivla/__init__.py
+      - src/vivla/atomic.py
+      - src/vivla/config.py
+      - src/vivla/data
+      - src/vivla/latent
+      - src/vivla/models
+      - src/vivla/policy
+      - src/vivla/sim
+      - src/vivla/training
+      - ${policy.pretrain.output}
+      - ${policy.posttrain.output}
+      - ${demos.output}
+      - ${policy.pairs}
+      - ${policy.labels}
     params:
       - policy.eval
       - policy.holdout_init_states
@@ -161,26 +195,30 @@ stages:
   eval_libero:
     cmd: vivla eval_libero
     deps:
+      - src/vivla/__init__.py
+      - src/vivla/atomic.py
+      - src/vivla/config.py
+      - src/vivla/data
       - src/vivla/eval
+      - src/vivla/models
       - src/vivla/policy
-      - src/vivla/models/vivla
       - src/vivla/sim
-      - models/posttrain
-      - data/demos
-      - data/pairs
+      - ${eval.policy.model}
+      - ${demos.output}
+      - ${eval.pairs}
     params:
       - sim
       - split
       - eval
     outs:
-      - data/eval_libero:       # one record per finished trial: kept so a rerun resumes
+      - ${eval.output}:         # one record per finished trial: kept so a rerun resumes
           persist: true
-      - reports/eval_libero/videos:
+      - ${eval.report_dir}/videos:
           persist: true
-      - reports/eval_libero/table.md:
+      - ${eval.report_dir}/table.md:
           cache: false
     plots:
-      - reports/eval_libero/success.png:
+      - ${eval.report_dir}/success.png:
           cache: false
     metrics:
       - metrics/eval_libero.json:
