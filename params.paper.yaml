@@ -91,7 +91,7 @@ lat:                          # latent action tokenizer (A3C): lat_train, lat_ev
     buffer_batches: 4         # paper: 4 previous batches
     recon_weight: 1.0
     vq_weight: 1.0
-    cycle_weight: 0.5
+    cycle_weight: 0.5         # the paper gives no loss weights: these are ours
     gan_weight: 0.05
     motion_weight: 0.0        # plain MSE
     motion_threshold: 0.05

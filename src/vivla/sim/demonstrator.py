@@ -85,10 +85,6 @@ def gripper_geometry(gripper_class: str) -> GripperGeometry:
         ) from None
 
 
-# The demonstrator's noise knobs are the validated params model itself (params.yaml demos.noise).
-DemoNoise = DemoNoiseParams
-
-
 # ----------------------------------------------------------------------------------------
 # Privileged view of the scene
 # ----------------------------------------------------------------------------------------
@@ -280,7 +276,7 @@ class EpisodeParams:
 
     speed: float
     rng: np.random.Generator
-    noise: DemoNoise
+    noise: DemoNoiseParams
 
     def approach_offset(self, horizontal_only: bool = False) -> np.ndarray:
         s = self.noise.approach_offset_m
@@ -804,10 +800,10 @@ class ScriptedDemonstrator:
     ROT_GAIN = 1.5
     ROT_TOL = 0.08   # rad, orientation must be this close before a phase finishes
 
-    def __init__(self, env: LiberoEnv, noise: DemoNoise | None = None,
+    def __init__(self, env: LiberoEnv, noise: DemoNoiseParams | None = None,
                  rng: np.random.Generator | None = None):
         self.env = env
-        self.noise = noise if noise is not None else DemoNoise()
+        self.noise = noise if noise is not None else DemoNoiseParams()
         self.rng = rng if rng is not None else np.random.default_rng()
         self._phases: Iterator[Phase] | None = None
         self._phase: Phase | None = None

@@ -4,7 +4,7 @@ spatial-transformer frame decoder and a local-global discriminator.
 ``LatentActionTokenizer.encode(I_t, I_{t+H})`` gives l_z discrete codes of the
 motion between two frames; ``decode(I_t, z_q)`` renders the frame the motion
 leads to. The training objective (reconstruction, VQ, action-centric cycle
-consistency, adversarial losses) lives in ``training.py``; this module only
+consistency, adversarial losses) lives in ``objective.py``; this module only
 defines the networks. Frames are float tensors in [0, 1], shape (B, 3, H, W).
 """
 
