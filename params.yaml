@@ -5,9 +5,7 @@
 scale: tiny
 seed: 0
 metrics_dir: metrics
-# Small models on 2 shared cores: a policy training step (batch 8, forward + backward)
-# took 0.19 s with 1 thread, 7.0 s with 2 (every small op waited for a descheduled thread).
-torch_threads: 1
+torch_threads: 1               # torch threads per process (README: why 1 on 2 shared cores)
 
 sim:                          # LIBERO environments (demos and evaluation)
   cameras: [agentview, robot0_eye_in_hand]
@@ -73,8 +71,7 @@ lat:                          # latent action tokenizer (A3C): lat_train, lat_ev
     image_size: 64
     dinov2: {hidden_size: 64, num_hidden_layers: 2, num_attention_heads: 4, mlp_ratio: 2, patch_size: 8}
     dinov2_path: null         # pretrained DINOv2 folder at the paper scale
-    freeze_dinov2: true       # random DINOv2 at tiny scale, kept fixed: an encoder probe regressing the
-                              # eef motion reached held-out R2 0.67 in 300 steps with it, 0.27 training it
+    freeze_dinov2: true       # DINOv2 kept fixed (random at this scale; README: why)
     hidden_size: 128
     num_layers: 2
     num_heads: 4
@@ -84,38 +81,36 @@ lat:                          # latent action tokenizer (A3C): lat_train, lat_ev
     code_dim: 32
     commitment_cost: 0.25
     dead_code_threshold: 0.1  # restart a code whose usage share fell below 0.1 / K ...
-    usage_decay: 0.95         # ... after ~45 unused steps (0.99 / 0.03: ~350, beyond the tiny budget)
+    usage_decay: 0.95         # ... measured by a usage average with this decay per step
     decoder_hidden_size: 128
     decoder_layers: 2
     decoder_patch_size: 8
-    decoder_code_to_patches: true # the latent action also added to every patch token: with
-                              # codes through attention alone the codebook collapsed (perplexity 1.8)
+    decoder_code_to_patches: true # the latent action also added to every decoder patch token
     discriminator: local_global
     discriminator_hidden_size: 96
     discriminator_layers: 2
     cycle: true
     cycle_temperature: 1.0
     cycle_through_decoder: true # paper: the cycle loss trains the decoder too
-    cycle_codebook_grad: false  # the cycle cross-entropy cannot move the codes (spreading them lowers it)
+    cycle_codebook_grad: false  # whether the cycle cross-entropy may move the codebook
     buffer_batches: 4         # paper: 4 previous batches
     recon_weight: 1.0
     vq_weight: 1.0
-    cycle_weight: 0.003       # against a motion-weighted MSE of ~0.013: at 0.5 the cycle collapsed the
-                              # codes, at 0.01 too (perplexity 1.8-2.0 held-out)
-    gan_weight: 0.0002        # at 0.05 the GAN put noise in every frame; 0.0005 still cost 1.8 dB
-    motion_weight: 9.0        # reconstruction: a changed pixel weighs up to 10x (the arm is ~10% of the
-    motion_threshold: 0.05    # pixels; copying I_t otherwise wins most of the MSE without any code)
+    cycle_weight: 0.003       # loss weights (README: how these were sized)
+    gan_weight: 0.0002
+    motion_weight: 9.0        # reconstruction: a pixel that changes by more than the threshold
+    motion_threshold: 0.05    # weighs up to 1 + motion_weight
   variants:                   # same data and budget; the first one labels the data
     a3c: {}
     genie: {cycle: false, discriminator: none}
-  steps: 500                  # per variant; both: 395-485 s on 1 thread, CPU shared by other jobs
+  steps: 500                  # per variant; the schedule below scales with it
   batch_size: 16
   lr: 3.0e-4
-  discriminator_lr: 5.0e-5    # a slower discriminator: its generator loss grew fast at 1e-4
+  discriminator_lr: 5.0e-5
   weight_decay: 0.01
   restart_dead_codes_every: 25
-  vq_warmup_steps: 250        # the decoder sees the continuous latent first (codebook fitted meanwhile):
-  vq_ramp_steps: 100          # quantizing from step 0 the codes never carried motion (gain 0.00 dB at 800)
+  vq_warmup_steps: 250        # the decoder sees the continuous latent first (codebook fitted meanwhile),
+  vq_ramp_steps: 100          # then quantization ramps in over these steps
   a3c_start_step: 350         # cycle and GAN only once the codes mean motion, then ramped in
   a3c_ramp_steps: 50
   checkpoint_every: 100
@@ -149,8 +144,8 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     action_chunk: 8
     action_decoder_hidden: 128
     action_decoder_heads: 4
-    action_decoder_context: act_and_observation   # paper: act (the ACT states only); a random
-                              # backbone's ACT states barely vary with the input (README)
+    action_decoder_context: act_and_observation   # what the decoder pools: act (the ACT states
+                              # only, the paper's) or act_and_observation (README: why here)
     state_dim: 8              # proprioceptive state into the action decoder (paper: 0, none)
     decoding: parallel        # or autoregressive (the paper's ablation)
     temporal_mask_max: 0.5    # masking ratios ~ U[0, max] (paper: 0.5, 0.5)
@@ -166,7 +161,7 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     steps: 500
     batch_size: 8             # samples per optimizer step, over all processes
     micro_batch_size: null    # per forward; null = a process's whole share (accumulation off)
-    lr: 1.0e-4                # the backbone; at 1e-3 its states stopped carrying the input
+    lr: 1.0e-4                # the backbone (README: why not 1e-3)
     action_decoder_lr: 1.0e-3
     warmup_steps: 30
     lr_schedule: cosine
@@ -184,7 +179,7 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     steps: 200
     batch_size: 8
     micro_batch_size: null
-    lr: 1.0e-4                # the backbone; at 1e-3 its states stopped carrying the input
+    lr: 1.0e-4                # the backbone (README: why not 1e-3)
     action_decoder_lr: 1.0e-3
     warmup_steps: 30
     lr_schedule: cosine
