@@ -209,6 +209,7 @@ eval:                         # stage `eval_libero`: the LIBERO protocol (see DE
   robot: Panda                # the evaluated agent
   max_steps: null             # null = the protocol's 220 / 280 / 300 / 520 per suite
   workers: 8                  # simulator processes; the policy is batched across them
+  worker_timeout_s: 300        # a worker silent this long (build, reset or a chunk) is killed
   cameras: null               # sim.cameras
   hard_reset: true            # rebuild the model per trial: outcomes independent of worker history
   seed: 0

@@ -476,6 +476,10 @@ class EvalParams(StrictModel):
         default=None, description="Override of the protocol's per-suite step limits "
         "(220/280/300/520) for smoke runs; null = the protocol.")
     workers: PosInt = Field(default=2, description="Worker processes, one simulator each.")
+    worker_timeout_s: Annotated[float, Field(gt=0)] = Field(
+        default=300.0, description="A simulator worker that has not answered a command (build "
+        "and reset, or one chunk of steps) within this many seconds is killed and its trial "
+        "fails as an error; it never hangs the stage.")
     cameras: list[Camera] | None = Field(
         default=None, description="Cameras rendered for the policy; null = sim.cameras. Each "
         "128 px camera costs ~30 ms per step on this machine, so render only what it reads.")

@@ -109,7 +109,7 @@ def test_interrupted_evaluation_resumes_and_gives_the_same_table(tmp_path):
         full_root / "reports/eval_libero/table.md").read_text()
 
 
-def test_a_simulator_error_fails_one_trial_and_the_run_goes_on():
+def test_a_simulator_error_fails_one_trial_and_the_run_goes_on(caplog):
     def trial(i):
         return Trial("libero_object", 0, "seen", i, "no_video", "none", seed=i, max_steps=5)
 
@@ -119,9 +119,12 @@ def test_a_simulator_error_fails_one_trial_and_the_run_goes_on():
                          workers=1, settle_steps=2, expert_video=lambda t: None)
     # init_states has 50 entries: trial 99 fails in the worker's reset; trial 1 then runs
     # in a rebuilt environment.
-    stats = runner.run([trial(99), trial(1)], results.append)
+    with caplog.at_level("ERROR", logger="vivla.eval.runner"):
+        stats = runner.run([trial(99), trial(1)], results.append)
     assert [r.trial.trial for r in results] == [99, 1]
     assert results[0].status == "error" and "IndexError" in results[0].reason
+    # The worker's whole traceback reaches the log, down to the simulator's own frame.
+    assert "Traceback (most recent call last)" in caplog.text and "env.py" in caplog.text
     assert results[1].status == "failure" and results[1].steps == 5
     assert stats.env_steps == 5 and stats.policy_calls == 5
 
@@ -154,6 +157,39 @@ def test_a_dead_worker_fails_its_trial_and_is_replaced():
                 for i, s in ((0, 7), (1, 1))], results.append)
     assert results[0].status == "error"
     assert "worker process died (exit code 3) during step" in results[0].reason
+    assert results[1].status == "failure" and results[1].steps == 3
+    assert not mp.active_children()
+
+
+class HangingController:
+    """In-worker policy whose simulator stops answering (a deadlock) in trial seed 7."""
+
+    chunk_size = 1
+
+    def controller(self, env, seed):
+        import time
+
+        import numpy as np
+
+        def act(obs):
+            if seed == 7:
+                time.sleep(3600)
+            return np.zeros(7, np.float32)
+
+        return act
+
+
+def test_a_hung_worker_is_killed_and_its_trial_fails():
+    results = []
+    runner = TrialRunner(HangingController(), lambda t: EnvSpec("libero_object", 0,
+                                                                cameras=("agentview",),
+                                                                image_size=32),
+                         workers=1, settle_steps=0, expert_video=lambda t: None,
+                         worker_timeout_s=60.0)  # spawn, imports and env build: 10-30 s here
+    runner.run([Trial("libero_object", 0, "seen", i, "no_video", "none", seed=s, max_steps=3)
+                for i, s in ((0, 7), (1, 1))], results.append)
+    assert results[0].status == "error"
+    assert results[0].reason == "simulator hung: no answer to 'step' within 60 s (worker killed)"
     assert results[1].status == "failure" and results[1].steps == 3
     assert not mp.active_children()
 

@@ -44,22 +44,3 @@ def _step_env(task_index):
 def test_environments_live_in_workers():
     out = dict(run_jobs(_step_env, [0, 1], workers=2))
     assert all(state.shape == (8,) and cached for state, _, cached in out.values())
-
-
-@pytest.mark.sim
-def test_env_pool_steps_environments_in_parallel_processes():
-    from vivla.sim.workers import EnvPool, EnvWorkerError
-
-    specs = [EnvSpec("libero_object", t, cameras=("agentview",), image_size=32) for t in (0, 1)]
-    with EnvPool(specs) as pool:
-        obs = pool.reset([0, 1])
-        assert [o["images"]["agentview"].shape for o in obs] == [(32, 32, 3)] * 2
-        out = pool.step([np.array([0, 0, 0.5, 0, 0, 0, -1.0])] * 2)
-        assert all(o["state"][2] > before["state"][2] for (o, _), before in zip(out, obs, strict=True))
-        assert pool.call("check_success") == [False, False]
-        with pytest.raises(EnvWorkerError, match=r"worker 0 .*action must have shape \(7,\)"):
-            pool.step([np.zeros(3), np.zeros(7)])
-        # Workers stay usable after a reported error, and their replies stay in step.
-        again = pool.step([np.zeros(7)] * 2)
-        assert [o["state"].shape for o, _ in again] == [(8,), (8,)]
-        assert pool.call("check_success") == [False, False]

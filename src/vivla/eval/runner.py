@@ -12,17 +12,21 @@ step limit) while the other workers do the same, in parallel. A worker that is
 building an environment does not hold up the others: its trial joins the batch
 when it is ready.
 
-A simulator error (or a dead worker) fails that trial with its reason; the
-worker's environment is rebuilt for the next trial. An error in the policy
+A simulator error (or a dead worker, or one that has not answered within
+``worker_timeout_s``: it is killed) fails that trial with its reason, and the
+worker's whole traceback goes to the log; the worker's environment is rebuilt
+for the next trial. An error in the policy
 itself (a bad chunk, an exception) stops the run: it is a bug, not a trial
 outcome, and the records written so far let the rerun resume.
 """
 
 from __future__ import annotations
 
+import logging
 import multiprocessing as mp
 import sys
 import time
+import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from multiprocessing.connection import wait as wait_connections
@@ -34,6 +38,7 @@ from vivla.eval.protocol import Trial, policy_inputs, process_action_chunk
 from vivla.policy.interface import BatchPolicy
 from vivla.sim.env import EnvSpec
 
+log = logging.getLogger(__name__)
 
 @runtime_checkable
 class InWorkerPolicy(Protocol):
@@ -137,8 +142,8 @@ def _worker_main(conn, in_worker: InWorkerPolicy | None) -> None:
                                       "frames": frames, "progress": progress.summary()}))
                 else:
                     raise ValueError(f"unknown worker command {cmd!r}")
-            except Exception as err:  # the trial fails; the environment is rebuilt next time
-                conn.send(("error", f"{type(err).__name__}: {err}"))
+            except Exception:  # the trial fails; the environment is rebuilt next time
+                conn.send(("error", traceback.format_exc()))
                 if env is not None:
                     try:
                         env.close()
@@ -208,6 +213,7 @@ class _Slot:
     trial: Trial
     t0: float
     pending: str                  # "start" | "step" | "" (waiting for the policy)
+    deadline: float = 0.0         # when the pending command counts as hung
     steps: int = 0
     obs: dict[str, Any] | None = None
     instruction: str = ""
@@ -221,7 +227,7 @@ class TrialRunner:
     def __init__(self, policy: BatchPolicy | InWorkerPolicy, spec_for: Callable[[Trial], EnvSpec],
                  workers: int, settle_steps: int,
                  expert_video: Callable[[Trial], np.ndarray | None],
-                 record_camera: str = "agentview"):
+                 record_camera: str = "agentview", worker_timeout_s: float = 300.0):
         if not isinstance(policy, (BatchPolicy, InWorkerPolicy)):
             raise TypeError(f"policy {type(policy).__name__} is neither a BatchPolicy "
                             "(reset/act) nor an InWorkerPolicy (controller/chunk_size)")
@@ -232,6 +238,7 @@ class TrialRunner:
         self.settle_steps = settle_steps
         self.expert_video = expert_video
         self.record_camera = record_camera
+        self.worker_timeout_s = worker_timeout_s
 
     def run(self, trials: list[Trial], on_result: Callable[[TrialResult], None]) -> RunStats:
         """Run every trial; ``on_result`` is called as each one finishes (in finishing order)."""
@@ -272,7 +279,8 @@ class TrialRunner:
         w.conn.send(("start", {"spec": spec, "init_state_index": trial.init_state_index,
                                "seed": trial.seed, "settle_steps": self.settle_steps}))
         w.spec = spec
-        slots[i] = _Slot(trial, time.perf_counter(), "start")
+        now = time.perf_counter()
+        slots[i] = _Slot(trial, now, "start", deadline=now + self.worker_timeout_s)
 
     def _collect(self, workers: list[_Worker], slots: dict[int, _Slot], stats: RunStats,
                  on_result: Callable[[TrialResult], None]) -> None:
@@ -283,11 +291,22 @@ class TrialRunner:
             steps_left = any(s.pending == "step" for s in slots.values())
             if not waiting or (not first and not steps_left):
                 return
-            conns = wait_connections(list(waiting), timeout=None if first or steps_left else 0)
+            block = first or steps_left
+            deadline = min(slots[i].deadline for i in waiting.values())
+            conns = wait_connections(list(waiting), timeout=max(deadline - time.perf_counter(), 0)
+                                     if block else 0)
             first = False
             for conn in conns:
                 i = waiting[conn]
                 self._answer(i, workers, slots, stats, on_result)
+            now = time.perf_counter()
+            for conn, i in waiting.items():
+                if i in slots and slots[i].pending and conn not in conns \
+                        and now >= slots[i].deadline:
+                    self._replace_worker(i, workers)
+                    self._finish(i, slots, "error", on_result,
+                                 f"simulator hung: no answer to '{slots[i].pending}' within "
+                                 f"{self.worker_timeout_s:g} s (worker killed)")
 
     def _answer(self, i: int, workers: list[_Worker], slots: dict[int, _Slot], stats: RunStats,
                 on_result: Callable[[TrialResult], None]) -> None:
@@ -297,14 +316,16 @@ class TrialRunner:
         except (EOFError, OSError):
             w.proc.join(timeout=5.0)  # reap it, so its exit code is known
             code = w.proc.exitcode
-            w.close(timeout=1.0)
-            workers[i] = _Worker(mp.get_context("spawn"), self.in_worker)
+            self._replace_worker(i, workers)
             self._finish(i, slots, "error", on_result,
                          f"worker process died (exit code {code}) during {slot.pending}")
             return
         if status == "error":
             w.spec = None  # the worker dropped its environment
-            self._finish(i, slots, "error", on_result, f"simulator error: {value}")
+            log.error("trial %s: simulator error in worker %d:\n%s", slot.trial.key, i,
+                      value.rstrip())
+            last = value.strip().splitlines()[-1] if value.strip() else "unknown error"
+            self._finish(i, slots, "error", on_result, f"simulator error: {last}")
             return
         if slot.pending == "start":
             stats.env_builds += value["built_seconds"] > 0
@@ -328,6 +349,11 @@ class TrialRunner:
             self._finish(i, slots, "failure", on_result,
                          f"no success within {slot.trial.max_steps} steps")
 
+    def _replace_worker(self, i: int, workers: list[_Worker]) -> None:
+        """Kill worker ``i`` (dead or hung) and start a fresh one in its place."""
+        workers[i].close(timeout=1.0)
+        workers[i] = _Worker(mp.get_context("spawn"), self.in_worker)
+
     def _reset_policy(self, i: int, slot: _Slot, stats: RunStats) -> None:
         t0 = time.perf_counter()
         video, instruction = policy_inputs(slot.trial.condition, self.expert_video(slot.trial),
@@ -345,7 +371,7 @@ class TrialRunner:
             for i, s in ready.items():
                 n = min(self.in_worker.chunk_size, s.trial.max_steps - s.steps)
                 workers[i].conn.send(("step", (None, n, camera[i])))
-                s.pending = "step"
+                s.pending, s.deadline = "step", time.perf_counter() + self.worker_timeout_s
             return
         t0 = time.perf_counter()
         chunks = self.policy.act({i: s.obs for i, s in ready.items()})
@@ -359,7 +385,7 @@ class TrialRunner:
         for i, s in ready.items():
             chunk = process_action_chunk(chunks[i], i)[: s.trial.max_steps - s.steps]
             workers[i].conn.send(("step", (chunk, len(chunk), camera[i])))
-            s.pending = "step"
+            s.pending, s.deadline = "step", time.perf_counter() + self.worker_timeout_s
 
     def _finish(self, i: int, slots: dict[int, _Slot], status: str,
                 on_result: Callable[[TrialResult], None], reason: str = "") -> None:

@@ -83,7 +83,7 @@ def code_fingerprint() -> str:
 
 def eval_fingerprint(params: Params, root: Path, experts_file: Path) -> str:
     ev = params.eval.model_dump(mode="json")
-    for k in ("workers", "report_dir"):  # change how, not what, is evaluated
+    for k in ("workers", "worker_timeout_s", "report_dir"):  # how, not what, is evaluated
         ev.pop(k)
     return params_hash({"eval": ev, "sim": eval_sim(params).model_dump(mode="json"),
                         "split": params.split.model_dump(mode="json"),
@@ -159,7 +159,8 @@ def run_eval_libero(params: Params, root: Path, tracker=None,
         policy = factory(ev.policy, root, ev.seed)
         runner = TrialRunner(policy, lambda t: EnvSpec.from_params(sim, t.suite, t.task_index,
                                                                    ev.robot),
-                             ev.workers, params.sim.settle_steps, videos, camera)
+                             ev.workers, params.sim.settle_steps, videos, camera,
+                             ev.worker_timeout_s)
         stats = runner.run(todo, on_result)
     bar.close()
 
