@@ -1,5 +1,6 @@
 """The Prefect flow runs DVC's own DAG, in order, with a temporary Prefect server."""
 
+import json
 import os
 import subprocess
 import sys
@@ -71,3 +72,66 @@ def test_scheduled_deployments_are_defined():
     import yaml
 
     assert "eval_libero" in yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+
+
+def test_progress_bar_redraws_reach_the_log_as_their_last_state():
+    import io
+
+    from flows.reproduce import log_lines
+
+    out = b"start\npretrain:  10%|#  | 1/10\rpretrain:  20%|## | 2/10\rpretrain: 100%|###| 10/10\n"
+    out += b"crlf line\r\nno newline at the end"
+    assert list(log_lines(io.BufferedReader(io.BytesIO(out)), chunk=7)) == [
+        "start", "pretrain: 100%|###| 10/10", "crlf line", "no newline at the end"]
+
+
+@pytest.fixture
+def timed_project(tmp_path):
+    # Two independent stages that note when they start and end, and a slow one.
+    (tmp_path / "dvc.yaml").write_text(
+        "stages:\n"
+        "  a:\n"
+        "    cmd: echo start a >> order.log && sleep 2 && echo end a >> order.log && echo > a.txt\n"
+        "    outs: [a.txt]\n"
+        "  b:\n"
+        "    cmd: echo start b >> order.log && sleep 2 && echo end b >> order.log && echo > b.txt\n"
+        "    outs: [b.txt]\n"
+        "  slow:\n"
+        "    cmd: sleep 60 && echo > slow.txt\n"
+        "    outs: [slow.txt]\n")
+    subprocess.run([DVC, "init", "--no-scm", "-q"], cwd=tmp_path, check=True)
+    return tmp_path
+
+
+def test_independent_stages_run_one_at_a_time_and_a_stage_times_out(timed_project, monkeypatch):
+    import time
+
+    monkeypatch.setenv("PATH", f"{Path(DVC).parent}{os.pathsep}{os.environ['PATH']}")
+    assert reproduce(["a", "b"], repo_dir=str(timed_project)) == ["a", "b"]
+    assert (timed_project / "order.log").read_text().split("\n")[:4] == [
+        "start a", "end a", "start b", "end b"]
+    t0 = time.perf_counter()
+    with pytest.raises(TimeoutError, match="stage 'slow' ran past its 1 s timeout"):
+        reproduce(["slow"], repo_dir=str(timed_project), stage_timeout_s=1)
+    assert time.perf_counter() - t0 < 50  # killed (with its retry), not waited for
+    with pytest.raises(ValueError, match="concurrency must be at least 1"):
+        reproduce(["a"], repo_dir=str(timed_project), concurrency=0)
+
+
+def test_stage_report_has_the_metrics_and_the_tables(tmp_path):
+    from flows.reproduce import stage_report
+
+    (tmp_path / "metrics").mkdir()
+    (tmp_path / "metrics/demos.json").write_text(json.dumps(
+        {"episodes": 12, "success_rate": 0.91666, "tasks": {"nested": 1}}))
+    (tmp_path / "reports").mkdir()
+    (tmp_path / "reports/demos_success.md").write_text("| suite | Panda |\n|---|---|\n| o | 6/6 |\n")
+    (tmp_path / "dvc.yaml").write_text(
+        "stages:\n  demos:\n    cmd: 'true'\n    outs:\n      - reports/demos_success.md:\n"
+        "          cache: false\n    metrics:\n      - metrics/demos.json:\n          cache: false\n")
+    subprocess.run([DVC, "init", "--no-scm", "-q"], cwd=tmp_path, check=True)
+    report = stage_report(tmp_path, "demos")
+    assert report.startswith("# demos")
+    assert "| episodes | 12 |" in report and "| success_rate | 0.9167 |" in report
+    assert "nested" not in report  # scalars only
+    assert "## reports/demos_success.md" in report and "| o | 6/6 |" in report
