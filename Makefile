@@ -20,8 +20,8 @@ setup: ## install everything (idempotent; fast when up to date)
 test: $(STAMP) ## run the whole test suite
 	$(BIN)/python -m pytest -q
 
-test-fast: $(STAMP) ## tests that need no simulator
-	$(BIN)/python -m pytest -q -m "not sim"
+test-fast: $(STAMP) ## tests that need no simulator and take seconds
+	$(BIN)/python -m pytest -q -m "not sim and not slow"
 
 repro: $(STAMP) ## reproduce the pipeline at the params.yaml scale
 	$(BIN)/dvc repro

@@ -51,6 +51,7 @@ def test_project_dag_has_the_demos_stage():
     assert "demos" in dvc_stage_graph(ROOT)
 
 
+@pytest.mark.slow
 def test_flow_runs_the_stages_through_dvc(dvc_project, tmp_path_factory, monkeypatch):
     monkeypatch.setenv("PATH", f"{Path(DVC).parent}{os.pathsep}{os.environ['PATH']}")
     done = reproduce(repo_dir=str(dvc_project))
@@ -103,6 +104,7 @@ def timed_project(tmp_path):
     return tmp_path
 
 
+@pytest.mark.slow
 def test_independent_stages_run_one_at_a_time_and_a_stage_times_out(timed_project, monkeypatch):
     import time
 

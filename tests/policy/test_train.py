@@ -151,6 +151,16 @@ def test_missing_inputs_are_named(policy_project, tmp_path):
         run_posttrain(policy_params(), tmp_path)
 
 
+def free_port() -> int:
+    """A port no process listens on now (torchrun's rendezvous; a fixed one collides)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
 @pytest.mark.skipif(os.cpu_count() < 2, reason="needs two cores")
 def test_two_process_pretrain_through_accelerate(policy_project, tmp_path):
     root = _copy(policy_project, tmp_path)
@@ -162,7 +172,8 @@ def test_two_process_pretrain_through_accelerate(policy_project, tmp_path):
     # torchrun starts the two processes; Accelerator sees RANK / WORLD_SIZE and runs DDP over
     # gloo (`accelerate launch --cpu` would need mpirun for several CPU processes).
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
-           "--master_port", "29517", "-m", "vivla.cli", "-p", str(params_file), "pretrain"]
+           "--master_port", str(free_port()), "-m", "vivla.cli", "-p", str(params_file),
+           "pretrain"]
     r = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     info = json.loads((root / "metrics/pretrain.json").read_text())

@@ -134,6 +134,7 @@ def _square_samples(config, n=16, seed=0, state=False):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("context", ["act_and_observation", "act"])
 def test_action_path_fits_actions_only_the_observation_determines(context):
     """The collapse of issue 12: at a uniform lr of 1e-3 the random backbone's states stopped
