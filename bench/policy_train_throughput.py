@@ -2,9 +2,11 @@
 
     .venv/bin/python bench/policy_train_throughput.py --root <project with data/pairs,
         data/lat_labels, data/demos> [--params params.yaml] [--steps 30] [--workers 0 1]
+        [--store-cache all 4]
 
-For each DataLoader worker count, in one run on the same data and model: samples per
-second of ``pretrain`` steps and the mean fraction of a step spent in ``next(batch)``
+For each DataLoader worker count and each number of data files a store keeps read
+(``all``, the training default, or N), in one run on the same data and model: samples
+per second of ``pretrain`` steps and the mean fraction of a step spent in ``next(batch)``
 (data loading the training process waited for). The first 3 steps (start-up, first
 batches) are left out. Prints one line per setting and the throughput ratios to the first.
 """
@@ -24,11 +26,12 @@ from vivla.policy.data import SampleMix
 from vivla.policy.train import PolicyTrainer, dataset, label_info, policy_config
 
 
-def measure(params, root: Path, steps: int, workers: int) -> dict[str, float]:
+def measure(params, root: Path, steps: int, workers: int, cache: int | None) -> dict[str, float]:
     p = params.policy
     train = p.pretrain.model_copy(update={"steps": steps, "data_workers": workers})
     config = policy_config(p, label_info(root, p.labels))
     data = dataset(params, root, config, augment=True)
+    data.store_cache_files = cache
     tok = build_tiny_tokenizer(data.instructions(), p.model.tokenizer_vocab)
     torch.manual_seed(0)
     model = build_policy(config, tok)
@@ -40,7 +43,8 @@ def measure(params, root: Path, steps: int, workers: int) -> dict[str, float]:
     logs = [trainer.train_step() for _ in range(steps)][3:]
     step_s = statistics.mean(m["step_seconds"] for m in logs)
     wait = statistics.mean(m["data_wait_seconds"] / m["step_seconds"] for m in logs)
-    return {"workers": workers, "samples_per_second": train.batch_size / step_s,
+    return {"workers": workers, "cache": "all" if cache is None else cache,
+            "samples_per_second": train.batch_size / step_s,
             "seconds_per_step": step_s, "data_wait_share": wait}
 
 
@@ -50,14 +54,18 @@ def main() -> None:
     ap.add_argument("--params", default="params.yaml")
     ap.add_argument("--steps", type=int, default=30)
     ap.add_argument("--workers", type=int, nargs="+", default=[0, 1])
+    ap.add_argument("--store-cache", nargs="+", default=["all"],
+                    help="data files a store keeps read: all, or a number (the reader's old 4)")
     a = ap.parse_args()
     params = load_params(a.params)
     torch.set_num_threads(params.torch_threads)
-    rows = [measure(params, Path(a.root), a.steps, w) for w in a.workers]
+    caches = [None if c == "all" else int(c) for c in a.store_cache]
+    rows = [measure(params, Path(a.root), a.steps, w, c) for c in caches for w in a.workers]
     for r in rows:
-        print(f"data_workers {r['workers']}: {r['samples_per_second']:.1f} samples/s, "
+        print(f"data_workers {r['workers']}, store cache {r['cache']}: "
+              f"{r['samples_per_second']:.1f} samples/s, "
               f"{r['seconds_per_step']:.3f} s/step, waiting for data {100 * r['data_wait_share']:.1f}% "
-              f"of a step; throughput ratio to workers={rows[0]['workers']}: "
+              f"of a step; throughput ratio to the first setting: "
               f"{r['samples_per_second'] / rows[0]['samples_per_second']:.2f}")
 
 

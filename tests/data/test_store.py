@@ -264,3 +264,19 @@ def test_verify_reports_missing_and_foreign_files_and_stores_without_checksums(t
     (root / schema.CHECKSUMS_PATH).unlink()
     report = store.verify()
     assert report["ok"] and report["checksums"].startswith("none recorded")
+
+
+def test_a_store_split_over_data_files_reads_the_same_and_caches_as_asked(tmp_path, episodes,
+                                                                          monkeypatch):
+    monkeypatch.setattr(schema, "DATA_FILES_SIZE_IN_MB", 1e-6)  # one data file per episode
+    store = write(tmp_path / "store", episodes)
+    assert len({(e["data/chunk_index"], e["data/file_index"]) for e in store.episodes}) == 3
+    for i, ep in enumerate(episodes):
+        np.testing.assert_array_equal(store.read_frames(i, AGENT), ep.frames[AGENT])
+    assert len(store._cache) == 3  # the default keeps 4 files
+    bounded = EpisodeStore(store.root, cache_files=1)
+    unbounded = EpisodeStore(store.root, cache_files=None)
+    for s in (bounded, unbounded):
+        for i in (0, 1, 2, 0):
+            np.testing.assert_array_equal(s.read_vectors(i, "action"), episodes[i].action)
+    assert len(bounded._cache) == 1 and len(unbounded._cache) == 3

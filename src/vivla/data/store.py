@@ -341,7 +341,7 @@ _INFO_REQUIRED = ("codebase_version", "fps", "features", "data_path", "total_epi
 class EpisodeStore:
     """A validated, read-only view of an episode store."""
 
-    def __init__(self, root: str | Path, cache_files: int = 4):
+    def __init__(self, root: str | Path, cache_files: int | None = 4):
         self.root = Path(root)
         if not self.root.is_dir():
             raise StoreError(f"{self.root}: episode store not found")
@@ -486,7 +486,7 @@ class EpisodeStore:
         if k not in self._cache:
             path = self.data_file(chunk, file)
             self._cache[k] = pq.read_table(path, memory_map=True)  # errors: see _column
-            while len(self._cache) > self._cache_files:
+            while self._cache_files is not None and len(self._cache) > self._cache_files:
                 self._cache.popitem(last=False)
         self._cache.move_to_end(k)
         return self._cache[k]

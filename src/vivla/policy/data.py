@@ -52,10 +52,12 @@ class PairDataset:
                  image_key: str, horizon: int, fps: float, split: str = "seen",
                  agent_embodiments: list[str] | None = None,
                  holdout_init_states: list[int] | None = None, holdout: bool = False,
-                 state_key: str = schema.STATE_KEY, random_shift_px: int = 0):
+                 state_key: str = schema.STATE_KEY, random_shift_px: int = 0,
+                 store_cache_files: int | None = None):
         """``holdout_init_states``: training (``holdout=False``) drops every pair whose agent
         OR expert episode starts from one of these init states, so a held-out scene is never a
-        training input; ``holdout=True`` keeps the pairs whose agent starts from one."""
+        training input; ``holdout=True`` keeps the pairs whose agent starts from one.
+        ``store_cache_files``: data files each store keeps read (None: all of them)."""
         path = root / pairs_dir / PAIRS_FILE
         if not path.exists():
             raise FileNotFoundError(f"{path}: missing; run the `pairs` stage first")
@@ -79,6 +81,7 @@ class PairDataset:
         self.root, self.config, self.image_key = root, config, image_key
         self.horizon, self.fps = horizon, fps
         self.state_key, self.random_shift_px = state_key, random_shift_px
+        self.store_cache_files = store_cache_files
         self.labels = read_labels(root / labels_dir)
         self.stores: dict[str, EpisodeStore] = {}
         self._instructions: dict[tuple[str, int], str] = {}
@@ -93,7 +96,9 @@ class PairDataset:
 
     def store(self, name: str) -> EpisodeStore:
         if name not in self.stores:
-            self.stores[name] = EpisodeStore(self.root / name)
+            # Samples draw episodes at random over the whole store: with fewer data files
+            # cached than it has, most samples re-read (decompress) a ~100 MB file.
+            self.stores[name] = EpisodeStore(self.root / name, cache_files=self.store_cache_files)
         return self.stores[name]
 
     def instruction(self, store: str, ep: int) -> str:
