@@ -28,10 +28,10 @@ def test_holdout_init_states_split_the_seen_agents(policy_project):
     held = dataset(params, policy_project, config, holdout=True)
     assert not set(train.agent_episodes()) & set(held.agent_episodes())
     assert len(held.agent_episodes()) == 3 and len(train.agent_episodes()) == 6
-    # random samples over the whole store: every data file stays read (3x samples/s, README)
-    assert train.stores and all(s._cache_files is None for s in train.stores.values())
     sample = train.sample(np.random.default_rng(0), train_mix(), *train.action_stats())
     assert sample.state.shape == (8,)
+    # random samples over the whole store: every data file stays read (3x samples/s, README)
+    assert train.stores and all(s._cache_files is None for s in train.stores.values())
     with pytest.raises(ValueError, match="init states \\[7\\]"):
         dataset(policy_params(holdout_init_states=[7]), policy_project, config, holdout=True)
     with pytest.raises(ValueError, match="holdout_init_states"):
