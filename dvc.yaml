@@ -1,15 +1,18 @@
 # The pipeline DAG. Each stage is `vivla <stage>` (src/vivla/stages.py); params
 # come from params.yaml, and so do the output paths (${...}: DVC templating, so a
 # path is written once). A stage depends on every package folder its code imports
-# (tests/test_dvc_pipeline.py derives the imports and checks them). Metrics files
-# are small and committed (cache: false).
+# and the stage runner (cli.py, stages.py, tracking.py); tests/test_dvc_pipeline.py
+# derives the imports and checks them. Metrics files are small and committed (cache: false).
 stages:
   demos:
     cmd: vivla demos
     deps:
       - src/vivla/__init__.py
       - src/vivla/atomic.py
+      - src/vivla/cli.py
       - src/vivla/config.py
+      - src/vivla/stages.py
+      - src/vivla/tracking.py
       - src/vivla/data
       - src/vivla/sim
     params:
@@ -22,14 +25,17 @@ stages:
     plots:
       - ${demos.contact_sheet}
     metrics:
-      - metrics/demos.json:
+      - ${metrics_dir}/demos.json:
           cache: false
   pairs:
     cmd: vivla pairs
     deps:
       - src/vivla/__init__.py
       - src/vivla/atomic.py
+      - src/vivla/cli.py
       - src/vivla/config.py
+      - src/vivla/stages.py
+      - src/vivla/tracking.py
       - src/vivla/data
       - src/vivla/sim
       - ${demos.output}
@@ -43,14 +49,17 @@ stages:
     plots:
       - ${pairs.histogram}
     metrics:
-      - metrics/pairs.json:
+      - ${metrics_dir}/pairs.json:
           cache: false
   lat_train:
     cmd: vivla lat_train
     deps:
       - src/vivla/__init__.py
       - src/vivla/atomic.py
+      - src/vivla/cli.py
       - src/vivla/config.py
+      - src/vivla/stages.py
+      - src/vivla/tracking.py
       - src/vivla/data
       - src/vivla/latent
       - src/vivla/models
@@ -63,14 +72,17 @@ stages:
     outs:
       - ${lat.output}
     metrics:
-      - metrics/lat_train.json:
+      - ${metrics_dir}/lat_train.json:
           cache: false
   lat_eval:
     cmd: vivla lat_eval
     deps:
       - src/vivla/__init__.py
       - src/vivla/atomic.py
+      - src/vivla/cli.py
       - src/vivla/config.py
+      - src/vivla/stages.py
+      - src/vivla/tracking.py
       - src/vivla/data
       - src/vivla/latent
       - src/vivla/models
@@ -85,14 +97,17 @@ stages:
       - ${lat.report_dir}/transfer.png
       - ${lat.report_dir}/latent_space.png
     metrics:
-      - metrics/lat.json:
+      - ${metrics_dir}/lat.json:
           cache: false
   lat_label:
     cmd: vivla lat_label
     deps:
       - src/vivla/__init__.py
       - src/vivla/atomic.py
+      - src/vivla/cli.py
       - src/vivla/config.py
+      - src/vivla/stages.py
+      - src/vivla/tracking.py
       - src/vivla/data
       - src/vivla/latent
       - src/vivla/models
@@ -105,14 +120,17 @@ stages:
     outs:
       - ${lat.labels}
     metrics:
-      - metrics/lat_label.json:
+      - ${metrics_dir}/lat_label.json:
           cache: false
   pretrain:
     cmd: ${policy.launcher} pretrain   # params.yaml policy.launcher (torchrun at the paper scale)
     deps:
       - src/vivla/__init__.py
       - src/vivla/atomic.py
+      - src/vivla/cli.py
       - src/vivla/config.py
+      - src/vivla/stages.py
+      - src/vivla/tracking.py
       - src/vivla/data
       - src/vivla/latent
       - src/vivla/models
@@ -137,14 +155,17 @@ stages:
     outs:
       - ${policy.pretrain.output}
     metrics:
-      - metrics/pretrain.json:
+      - ${metrics_dir}/pretrain.json:
           cache: false
   posttrain:
     cmd: ${policy.launcher} posttrain
     deps:
       - src/vivla/__init__.py
       - src/vivla/atomic.py
+      - src/vivla/cli.py
       - src/vivla/config.py
+      - src/vivla/stages.py
+      - src/vivla/tracking.py
       - src/vivla/data
       - src/vivla/latent
       - src/vivla/models
@@ -165,14 +186,17 @@ stages:
     outs:
       - ${policy.posttrain.output}
     metrics:
-      - metrics/posttrain.json:
+      - ${metrics_dir}/posttrain.json:
           cache: false
   policy_eval:
     cmd: vivla policy_eval
     deps:
       - src/vivla/__init__.py
       - src/vivla/atomic.py
+      - src/vivla/cli.py
       - src/vivla/config.py
+      - src/vivla/stages.py
+      - src/vivla/tracking.py
       - src/vivla/data
       - src/vivla/latent
       - src/vivla/models
@@ -190,14 +214,17 @@ stages:
       - policy.state_key
       - policy.posttrain.robot
     metrics:
-      - metrics/policy.json:
+      - ${metrics_dir}/policy.json:
           cache: false
   eval_libero:
     cmd: vivla eval_libero
     deps:
       - src/vivla/__init__.py
       - src/vivla/atomic.py
+      - src/vivla/cli.py
       - src/vivla/config.py
+      - src/vivla/stages.py
+      - src/vivla/tracking.py
       - src/vivla/data
       - src/vivla/eval
       - src/vivla/models
@@ -221,5 +248,5 @@ stages:
       - ${eval.report_dir}/success.png:
           cache: false
     metrics:
-      - metrics/eval_libero.json:
+      - ${metrics_dir}/eval_libero.json:
           cache: false

@@ -123,6 +123,7 @@ policy:                       # ViVLA at the paper's scale (Qwen2.5-VL from a lo
   fps: 20.0
   holdout_init_states: []     # the paper holds out no scenes of seen tasks
   random_shift_px: 0          # no augmentation in the paper
+  store_cache_files: 8        # data files a store keeps read while training (the store outgrows memory)
   state_key: observation.state
   model:
     backbone: null            # taken from backbone_path

@@ -128,6 +128,7 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
   fps: 20.0
   holdout_init_states: [2, 3]   # these agent scenes never train: policy_eval scores them
   random_shift_px: 0          # training augmentation of the agent observation (paper: 0)
+  store_cache_files: null     # data files a store keeps read while training (null = all)
   state_key: observation.state
   model:                      # ViVLAConfig; a small random Qwen2.5-VL (same class as the paper's)
     backbone: null            # null = TINY_BACKBONE (text 128 x 3 layers, vision 64 x 2)

@@ -55,7 +55,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=30)
     ap.add_argument("--workers", type=int, nargs="+", default=[0, 1])
     ap.add_argument("--store-cache", nargs="+", default=["all"],
-                    help="data files a store keeps read: all, or a number (the reader's old 4)")
+                    help="data files a store keeps read: all, or a number (EpisodeStore's default: 4)")
     a = ap.parse_args()
     params = load_params(a.params)
     torch.set_num_threads(params.torch_threads)

@@ -25,7 +25,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
@@ -35,6 +34,7 @@ os.environ.setdefault("PREFECT_HOME", str(Path(__file__).resolve().parents[1] / 
 
 from prefect import flow, get_run_logger, task
 from prefect.artifacts import create_markdown_artifact
+from prefect.futures import as_completed
 
 
 def dvc_stage_graph(repo_dir: str | os.PathLike = ".") -> dict[str, list[str]]:
@@ -90,11 +90,14 @@ def log_lines(stream: IO[bytes], chunk: int = 4096) -> Iterator[str]:
 
 def stage_report(repo_dir: str | os.PathLike, stage: str) -> str:
     """Markdown of what a finished stage reports: its metrics' scalars and its tables."""
+    from vivla.config import load_params
     from vivla.stages import STAGES
 
     root = Path(repo_dir)
     sections = [f"# {stage}"]
-    metrics_file = root / "metrics" / STAGES[stage].metrics_file if stage in STAGES else None
+    metrics_dir = (load_params(str(root / "params.yaml")).metrics_dir
+                   if (root / "params.yaml").exists() else "metrics")
+    metrics_file = root / metrics_dir / STAGES[stage].metrics_file if stage in STAGES else None
     if metrics_file is not None and metrics_file.exists():
         metrics = json.loads(metrics_file.read_text())
         rows = [f"| {k} | {v:.4g} |" if isinstance(v, float) else f"| {k} | {v} |"
@@ -115,19 +118,54 @@ def stage_tables(repo_dir: str | os.PathLike, stage: str) -> list[Path]:
     return [p for p in outs if p.suffix == ".md" and p.is_file()]
 
 
-@task(retries=1, retry_delay_seconds=5, task_run_name="dvc-repro-{stage}")
+def _not_a_timeout(task, task_run, state) -> bool:
+    """Retry a failed stage, but not one that ran out of time (it would only run out again)."""
+    try:
+        state.result()
+    except TimeoutError:
+        return False
+    except Exception:
+        return True
+    return True
+
+
+def _stop(proc: subprocess.Popen, grace_s: float = 30.0) -> None:
+    """SIGTERM to the stage's process group (its atomic writes clean up), SIGKILL after
+    ``grace_s``."""
+    for sig, wait_s in ((signal.SIGTERM, grace_s), (signal.SIGKILL, 10.0)):
+        if proc.poll() is not None:
+            return
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            return
+        try:
+            proc.wait(wait_s)
+        except subprocess.TimeoutExpired:
+            continue
+
+
+@task(retries=1, retry_delay_seconds=5, retry_condition_fn=_not_a_timeout,
+      task_run_name="dvc-repro-{stage}")
 def run_dvc_stage(stage: str, repo_dir: str, force: bool = False,
                   timeout_s: float | None = None) -> str:
-    """``dvc repro --single-item stage``; killed (with its children) after ``timeout_s``."""
+    """``dvc repro --single-item stage``; stopped (with its children) after ``timeout_s``
+    or when the flow run stops."""
     logger = get_run_logger()
     cmd = ["dvc", "repro", "--single-item", stage] + (["--force"] if force else [])
     logger.info("%s (in %s)", " ".join(cmd), repo_dir)
+    # Its own session: a timeout stops dvc and every process it started, nothing else.
     proc = subprocess.Popen(cmd, cwd=repo_dir, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, start_new_session=True)
     assert proc.stdout is not None
-    timer = None
-    if timeout_s is not None:
-        timer = threading.Timer(timeout_s, os.killpg, (proc.pid, signal.SIGKILL))
+    timed_out = threading.Event()
+
+    def on_timeout() -> None:
+        timed_out.set()
+        _stop(proc)
+
+    timer = threading.Timer(timeout_s, on_timeout) if timeout_s is not None else None
+    if timer is not None:
         timer.start()
     try:
         for line in log_lines(proc.stdout):
@@ -137,24 +175,30 @@ def run_dvc_stage(stage: str, repo_dir: str, force: bool = False,
     finally:
         if timer is not None:
             timer.cancel()
-    if timer is not None and timer.finished.is_set() and code == -signal.SIGKILL:
-        raise TimeoutError(f"stage {stage!r} ran past its {timeout_s:g} s timeout and was killed")
+        _stop(proc)  # an interrupted or cancelled flow leaves no stage running
+        proc.stdout.close()
+    if timed_out.is_set():
+        raise TimeoutError(f"stage {stage!r} ran past its {timeout_s:g} s timeout and was stopped")
     if code != 0:
         raise RuntimeError(f"stage {stage!r} failed: {' '.join(cmd)} exited {code}")
-    create_markdown_artifact(key=f"{stage.replace('_', '-')}-report",
-                             markdown=stage_report(repo_dir, stage),
-                             description=f"metrics and tables of stage {stage}")
+    try:
+        create_markdown_artifact(key=f"{stage.replace('_', '-')}-report",
+                                 markdown=stage_report(repo_dir, stage),
+                                 description=f"metrics and tables of stage {stage}")
+    except Exception as err:  # the stage succeeded; a missing report is not its failure
+        logger.warning("stage %s: no Prefect artifact (%s: %s)", stage, type(err).__name__, err)
     return stage
 
 
 @flow(name="vivla-reproduce", log_prints=True)
 def reproduce(targets: list[str] | None = None, repo_dir: str = ".", force: bool = False,
-              concurrency: int = 1, stage_timeout_s: float | None = 12 * 3600) -> list[str]:
+              concurrency: int = 1, stage_timeout_s: float | None = 48 * 3600) -> list[str]:
     """Run the DVC stages (all, or ``targets`` and their upstream) as Prefect tasks.
 
     ``concurrency`` stages run at once (default 1: stages share the cores and DVC's
     repository lock, so independent branches one after the other); a stage still
-    running after ``stage_timeout_s`` is killed and fails the flow.
+    running after ``stage_timeout_s`` (a guard against a hung stage, not a budget:
+    none = no limit) is stopped and fails the flow, without a retry.
     """
     if concurrency < 1:
         raise ValueError(f"concurrency must be at least 1, got {concurrency}")
@@ -162,7 +206,7 @@ def reproduce(targets: list[str] | None = None, repo_dir: str = ".", force: bool
     graph = dvc_stage_graph(repo_dir)
     order = stage_order(graph, targets)
     done: list[str] = []
-    running: dict[str, Any] = {}
+    running: dict[Any, str] = {}
     waiting = list(order)
     while waiting or running:
         for name in list(waiting):
@@ -170,13 +214,10 @@ def reproduce(targets: list[str] | None = None, repo_dir: str = ".", force: bool
                 break
             if all(d in done for d in graph[name] if d in order):
                 waiting.remove(name)
-                running[name] = run_dvc_stage.submit(name, repo_dir, force, stage_timeout_s)
-        finished = [n for n, f in running.items() if f.state.is_final()]
-        if not finished:
-            time.sleep(0.2)
-        for name in finished:
-            running.pop(name).result()  # raises the stage's error: the flow stops
-            done.append(name)
+                running[run_dvc_stage.submit(name, repo_dir, force, stage_timeout_s)] = name
+        finished = next(as_completed(list(running)))
+        finished.result()  # raises the stage's error: the flow stops
+        done.append(running.pop(finished))
     return [name for name in order if name in done]
 
 

@@ -18,7 +18,8 @@ def mode(path) -> int:
 
 def test_written_files_get_the_umask_mode_not_mkstemps_0600(tmp_path):
     want = 0o666 & ~_umask()
-    assert want != 0o600  # the test means something only under a umask that lets others read
+    if want == 0o600:
+        pytest.skip("under this umask mkstemp's 0600 is the right mode: nothing to tell apart")
     assert mode(write_bytes_atomic(tmp_path / "a.bin", b"x")) == want
     assert mode(write_json_atomic(tmp_path / "sub" / "b.json", {"k": 1})) == want
     with atomic_file(tmp_path / "c.mp4", suffix=".mp4") as tmp:

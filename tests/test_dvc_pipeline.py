@@ -21,11 +21,13 @@ def module_file(name: str) -> Path | None:
     return path.with_suffix(".py") if path.with_suffix(".py").exists() else None
 
 
-def vivla_imports(source: str, module: str, is_package: bool) -> set[str]:
-    """The vivla modules a source imports, at any depth (function-level imports included)."""
+def vivla_imports(source: str, module: str, is_package: bool, top_level: bool = False) -> set[str]:
+    """The vivla modules a source imports, at any depth (function-level imports included)
+    or only at its top level."""
     package = module if is_package else module.rpartition(".")[0]
     found = set()
-    for node in ast.walk(ast.parse(source)):
+    tree = ast.parse(source)
+    for node in tree.body if top_level else ast.walk(tree):
         if isinstance(node, ast.Import):
             found |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom):
@@ -38,8 +40,20 @@ def vivla_imports(source: str, module: str, is_package: bool) -> set[str]:
 
 
 def stage_files(stage) -> set[str]:
-    """Files (relative to the repo) of every module the stage function reaches."""
-    todo = list(vivla_imports(textwrap.dedent(inspect.getsource(stage.run)), "vivla.stages", False))
+    """Files (relative to the repo) of every module the stage reaches: its function's imports
+    and the runner's (``vivla <stage>`` is ``cli.run_stage``: threads, MLflow, metrics)."""
+    import vivla.cli
+    import vivla.stages
+
+    def source(fn):
+        return textwrap.dedent(inspect.getsource(fn))
+
+    todo = [*vivla_imports(source(stage.run), "vivla.stages", False),
+            *vivla_imports(source(vivla.cli.run_stage), "vivla.cli", False), "vivla.cli",
+            "vivla.stages"]
+    for runner in (vivla.cli, vivla.stages):  # their other functions' imports are not the stage's
+        todo += vivla_imports(Path(runner.__file__).read_text(), runner.__name__, False,
+                              top_level=True)
     seen: set[str] = set()
     while todo:
         name = todo.pop()
@@ -48,6 +62,8 @@ def stage_files(stage) -> set[str]:
         seen.add(name)
         parts = name.split(".")
         todo += [".".join(parts[:i]) for i in range(1, len(parts))]  # parent packages run too
+        if name in ("vivla.cli", "vivla.stages"):
+            continue  # walked above
         path = module_file(name)
         todo += vivla_imports(path.read_text(), name, path.name == "__init__.py")
     return {module_file(m).relative_to(ROOT).as_posix() for m in seen}
@@ -64,7 +80,7 @@ def test_every_stage_of_the_registry_is_in_dvc_yaml():
 def test_a_stage_depends_on_every_file_its_code_imports(name):
     deps = [d for d in DVC_STAGES[name]["deps"] if d.startswith("src/")]
     files = stage_files(STAGES[name])
-    assert "src/vivla/config.py" in files  # the defaults of every params section
+    assert {"src/vivla/config.py", "src/vivla/tracking.py"} <= files  # defaults; the runner
     missing = sorted(f for f in files
                      if not any(f == d or f.startswith(d.rstrip("/") + "/") for d in deps))
     assert not missing, f"dvc.yaml stage '{name}' misses deps on {missing}"
@@ -73,8 +89,9 @@ def test_a_stage_depends_on_every_file_its_code_imports(name):
 def test_output_paths_come_from_params():
     from dvc.repo import Repo
 
-    outs = {s.name: {str(Path(o.fs_path).relative_to(ROOT)) for o in s.outs}
-            for s in Repo(str(ROOT)).index.stages}
+    with Repo(str(ROOT)) as repo:
+        outs = {s.name: {str(Path(o.fs_path).relative_to(ROOT)) for o in s.outs}
+                for s in repo.index.stages}
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
     assert params["demos"]["output"] in outs["demos"]
     assert params["policy"]["posttrain"]["output"] in outs["posttrain"]

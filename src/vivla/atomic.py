@@ -27,16 +27,25 @@ def _fsync_dir(path: Path) -> None:
             os.close(fd)
 
 
-# mkstemp creates files 0600; what the pipeline writes gets the mode any other file of this
-# process would (0644 under the usual umask 0022), so other users and tools can read a store.
-_UMASK = os.umask(0o022)
-os.umask(_UMASK)
+def _umask() -> int:
+    """The process's umask, read without changing it (Linux), else by setting it back."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except OSError:
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 @contextlib.contextmanager
 def atomic_file(path: str | os.PathLike, suffix: str = ".tmp") -> Iterator[Path]:
     """A temporary file name next to ``path`` for a writer that needs one (a video encoder,
-    ``write_bytes_atomic``); renamed onto ``path`` when the block succeeds, removed otherwise."""
+    ``write_bytes_atomic``); synced and renamed onto ``path`` when the block succeeds,
+    removed otherwise. mkstemp creates it 0600: it gets the mode any other new file of this
+    process would (0644 under umask 0022), so other users and tools can read it."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
@@ -44,7 +53,9 @@ def atomic_file(path: str | os.PathLike, suffix: str = ".tmp") -> Iterator[Path]
     tmp = Path(name)
     try:
         yield tmp
-        os.chmod(tmp, 0o666 & ~_UMASK)
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -54,10 +65,8 @@ def atomic_file(path: str | os.PathLike, suffix: str = ".tmp") -> Iterator[Path]
 
 def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> Path:
     """Write ``data`` to ``path`` through a temporary file and a rename."""
-    with atomic_file(path) as tmp, open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
+    with atomic_file(path) as tmp:
+        tmp.write_bytes(data)
     return Path(path)
 
 

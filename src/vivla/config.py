@@ -401,6 +401,10 @@ class PolicyParams(StrictModel):
     holdout_init_states: list[NonNegInt] = Field(
         default=[], description="Agent episodes of seen tasks that start from these LIBERO init "
         "states never train: policy_eval scores them (new scenes of seen tasks).")
+    store_cache_files: Annotated[int, Field(ge=1)] | None = Field(
+        default=None, description="Data files (~100 MB each) an episode store keeps read "
+        "while training draws samples at random over it; null = all of them (README: "
+        "the speed-up measured), a number where the store outgrows memory.")
     random_shift_px: NonNegInt = Field(
         default=0, description="Training augmentation: the agent observation shifted by up to "
         "this many pixels (replicate-padded crop; 0: off, the paper).")

@@ -224,7 +224,7 @@ def test_a_finalized_store_verifies(tmp_path, episodes):
     store = write(tmp_path / "store", episodes)
     report = store.verify()
     assert report["ok"] and report["problems"] == []
-    assert report["frames_decoded"] == 2 * 21 and report["rows"] == 21
+    assert report["frames_decoded"] == 2 * 21 and report["frames"] == 21
     recorded = json.loads((store.root / schema.CHECKSUMS_PATH).read_text())
     assert schema.INFO_PATH in recorded and schema.DATA_PATH.format(chunk_index=0,
                                                                       file_index=0) in recorded

@@ -343,6 +343,8 @@ class EpisodeStore:
 
     def __init__(self, root: str | Path, cache_files: int | None = 4):
         self.root = Path(root)
+        if cache_files is not None and cache_files < 1:
+            raise ValueError(f"cache_files must be at least 1 or None (all), got {cache_files}")
         if not self.root.is_dir():
             raise StoreError(f"{self.root}: episode store not found")
         self.info = self._read_info()
@@ -555,8 +557,12 @@ class EpisodeStore:
         any problem was found (the first ``max_problems`` are listed, each naming its file)."""
         problems: list[str] = []
         recorded_file = self.root / schema.CHECKSUMS_PATH
-        if recorded_file.exists():
-            recorded = json.loads(recorded_file.read_text())
+        try:
+            recorded = json.loads(recorded_file.read_text()) if recorded_file.exists() else None
+        except (OSError, ValueError) as err:
+            problems.append(f"{recorded_file}: unreadable ({err})")
+            recorded = {}
+        if recorded is not None:
             found = file_checksums(self.root)
             for rel in sorted(set(recorded) | set(found)):
                 if rel not in found:
@@ -570,7 +576,12 @@ class EpisodeStore:
         else:
             checksums = "none recorded (written before checksums, or by another tool)"
         frames = 0
+        bad_files: set[Path] = set()
         for i in range(len(self)):
+            ep = self.episodes[i]
+            data_file = self.data_file(ep["data/chunk_index"], ep["data/file_index"])
+            if data_file in bad_files:
+                continue  # its file did not read: one problem, not one per episode and field
             for key, feat in self.features.items():
                 try:
                     if feat["dtype"] in ("image", "video"):
@@ -588,8 +599,13 @@ class EpisodeStore:
                         self._column(i, key)
                 except StoreError as err:
                     problems.append(str(err))
+                    try:
+                        self._table(ep["data/chunk_index"], ep["data/file_index"])
+                    except Exception:
+                        bad_files.add(data_file)
+                        break
         return {"store": str(self.root), "episodes": len(self),
-                "rows": self.info["total_frames"], "frames_decoded": frames,
+                "frames": self.info["total_frames"], "frames_decoded": frames,
                 "checksums": checksums, "problems": problems[:max_problems],
                 "problem_count": len(problems), "ok": not problems}
 

@@ -302,7 +302,7 @@ class TrialRunner:
             now = time.perf_counter()
             for conn, i in waiting.items():
                 if i in slots and slots[i].pending and conn not in conns \
-                        and now >= slots[i].deadline:
+                        and now >= slots[i].deadline and not conn.poll(0):
                     self._replace_worker(i, workers)
                     self._finish(i, slots, "error", on_result,
                                  f"simulator hung: no answer to '{slots[i].pending}' within "

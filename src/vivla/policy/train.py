@@ -79,7 +79,8 @@ def dataset(params: Params, root: Path, config: ViVLAConfig, split: str = "seen"
     return PairDataset(root, p.pairs, p.labels, config, p.image_key, horizon, p.fps,
                        split=split, agent_embodiments=agent_embodiments,
                        holdout_init_states=held, holdout=holdout,
-                       state_key=p.state_key, random_shift_px=p.random_shift_px if augment else 0)
+                       state_key=p.state_key, random_shift_px=p.random_shift_px if augment else 0,
+                       store_cache_files=p.store_cache_files)
 
 
 def learning_rate(train: PolicyTrainParams, step: int) -> float:

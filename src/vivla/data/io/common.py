@@ -35,9 +35,14 @@ def check_output(out: Path, overwrite: bool, inputs: Iterable[Path] = ()) -> Non
 
 def input_fingerprint(inputs: Iterable[Path], options: dict[str, Any]) -> str:
     """What an import is made from: every input file (path, size, modification time;
-    a folder by the files under it) and the import's options. An interrupted import
-    resumes only into a run with the same fingerprint."""
+    a folder by the files under it), the import's options and the code that converts
+    (the importers, the episode and the store). An interrupted import resumes only into
+    a run with the same fingerprint."""
     digest = hashlib.sha256(json.dumps(options, sort_keys=True, default=str).encode())
+    data = Path(__file__).parents[1]
+    for code in sorted(Path(__file__).parent.glob("*.py")) + [
+            data / "episode.py", data / "store.py", data / "schema.py"]:
+        digest.update(code.name.encode() + b"\0" + code.read_bytes())
     for src in inputs:
         src = Path(src).resolve()
         for f in sorted(src.rglob("*")) if src.is_dir() else [src]:
