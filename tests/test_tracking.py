@@ -67,3 +67,26 @@ def test_a_second_project_logs_to_its_own_store(tmp_path, monkeypatch):
     for name in ("a", "b"):
         found = list((tmp_path / name / "mlartifacts").rglob("x.md"))
         assert [f.read_text() for f in found] == [name]
+
+
+def test_a_stage_run_keeps_its_log_lines_as_an_artifact_even_when_it_fails(tmp_path, params,
+                                                                          monkeypatch):
+    import logging
+
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    monkeypatch.setenv("RANK", "0")
+    (tmp_path / "runs").mkdir()
+    with pytest.raises(RuntimeError, match="simulator gone"), \
+            stage_run("demos", params, params.demos, tmp_path):
+        logging.getLogger("vivla.data.sources.scripted_demos").info("task 3: 2/3 attempts")
+        run_id = mlflow.active_run().info.run_id
+        raise RuntimeError("simulator gone")
+    client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/runs/mlruns.db")
+    assert client.get_run(run_id).info.status == "FAILED"
+    log = (tmp_path / "art" / run_id / "artifacts" / "logs" / "demos.log").read_text()
+    line = log.splitlines()[0]
+    # timestamped, with level, rank and logger
+    assert line.endswith(" INFO [rank 0] vivla.data.sources.scripted_demos: task 3: 2/3 attempts")
+    assert line[:4].isdigit()
+    assert not [h for h in logging.getLogger().handlers  # the stage's handler is gone
+                if getattr(h, "baseFilename", "").endswith("demos.log")]

@@ -1,4 +1,5 @@
-"""MLflow, in one place: where runs go, how they are named and tagged.
+"""MLflow and the logs, in one place: where runs go, how they are named and tagged,
+and how a stage's log lines look and reach its run (``logs/<stage>.log``).
 
 Default: a sqlite backend and an artifact folder inside the project
 (``params.tracking``); ``MLFLOW_TRACKING_URI`` in the environment wins. Runs
@@ -10,9 +11,11 @@ compare them (ablations are runs of one stage with different hashes).
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import re
 import subprocess
+import tempfile
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
@@ -93,6 +96,55 @@ def is_main_process() -> bool:
     return int(os.environ.get("RANK", "0")) == 0
 
 
+LOG_FORMAT = "%(asctime)s %(levelname)s [rank %(rank)s] %(name)s: %(message)s"
+
+
+class _RankFilter(logging.Filter):
+    """Every record names its process's rank (0 outside multi-process launches)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        record.rank = os.environ.get("RANK", "0")
+        return True
+
+
+def log_handler(handler: logging.Handler) -> logging.Handler:
+    """``handler`` with the pipeline's format: timestamp, level, rank, logger."""
+    handler.setFormatter(logging.Formatter(LOG_FORMAT))
+    handler.addFilter(_RankFilter())
+    return handler
+
+
+def configure_logging(level: int = logging.INFO) -> None:
+    """Timestamped, rank-labelled log lines on stderr, beside tqdm's bars."""
+    root = logging.getLogger()
+    root.setLevel(level)
+    if not any(getattr(h, "_vivla", False) for h in root.handlers):
+        handler = log_handler(logging.StreamHandler())
+        handler._vivla = True  # type: ignore[attr-defined]
+        root.addHandler(handler)
+
+
+@contextlib.contextmanager
+def _stage_log(stage: str, mlflow_module: Any) -> Iterator[None]:
+    """Everything logged while the stage runs also goes to ``<stage>.log``, attached to the
+    MLflow run (under ``logs/``) when the stage ends, whether it succeeded or not."""
+    with tempfile.TemporaryDirectory(prefix="vivla-log-") as tmp:
+        path = Path(tmp) / f"{stage}.log"
+        handler = log_handler(logging.FileHandler(path, encoding="utf-8"))
+        handler.setLevel(logging.INFO)
+        root = logging.getLogger()
+        level = root.level
+        root.addHandler(handler)
+        root.setLevel(min(level or logging.INFO, logging.INFO))
+        try:
+            yield
+        finally:
+            root.removeHandler(handler)
+            root.setLevel(level)
+            handler.close()
+            mlflow_module.log_artifact(str(path), artifact_path="logs")
+
+
 @contextlib.contextmanager
 def stage_run(stage: str, params: Params, section: BaseModel,
               root: str | os.PathLike = ".") -> Iterator[StageRun]:
@@ -113,7 +165,7 @@ def stage_run(stage: str, params: Params, section: BaseModel,
     digest = params_hash(section)
     tags = {"vivla.stage": stage, "vivla.params_hash": digest, "vivla.scale": params.scale,
             "vivla.git_commit": _git_commit(root)}
-    with mlflow.start_run(run_name=f"{stage}-{digest}", tags=tags):
+    with mlflow.start_run(run_name=f"{stage}-{digest}", tags=tags), _stage_log(stage, mlflow):
         logged = flatten(section.model_dump(mode="json"))
         logged.update({f"sim.{k}": v for k, v in flatten(params.sim.model_dump(mode="json")).items()})
         mlflow.log_params({k: str(v)[:500] for k, v in logged.items()})
