@@ -40,17 +40,16 @@ def vivla_imports(source: str, module: str, is_package: bool, top_level: bool = 
 
 
 def stage_files(stage) -> set[str]:
-    """Files (relative to the repo) of every module the stage reaches: its function's imports
-    and the runner's (``vivla <stage>`` is ``cli.run_stage``: threads, MLflow, metrics)."""
+    """Files (relative to the repo) of every module the stage reaches: its entry module's
+    imports and the runner's (``vivla <stage>`` is ``cli.run_stage``: threads, MLflow, metrics)."""
     import vivla.cli
     import vivla.stages
 
     def source(fn):
         return textwrap.dedent(inspect.getsource(fn))
 
-    todo = [*vivla_imports(source(stage.run), "vivla.stages", False),
-            *vivla_imports(source(vivla.cli.run_stage), "vivla.cli", False), "vivla.cli",
-            "vivla.stages"]
+    todo = [stage.module, *vivla_imports(source(vivla.cli.run_stage), "vivla.cli", False),
+            "vivla.cli", "vivla.stages"]
     for runner in (vivla.cli, vivla.stages):  # their other functions' imports are not the stage's
         todo += vivla_imports(Path(runner.__file__).read_text(), runner.__name__, False,
                               top_level=True)
