@@ -14,6 +14,7 @@ import hashlib
 import json
 import os
 import typing
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -653,6 +654,16 @@ def load_params(path: str | os.PathLike | None = None, overrides: list[str] = ()
     """Read and validate a params file (default ``$VIVLA_PARAMS`` or ``params.yaml``)."""
     path = params_path_from_env(path)
     return parse_params(apply_overrides(read_yaml_mapping(path), list(overrides)), str(path))
+
+
+def sources_hash(files: Iterable[str | os.PathLike]) -> str:
+    """Short stable hash of source files (name and content, in the order given): the code
+    part of a fingerprint that decides whether an interrupted result may be resumed."""
+    digest = hashlib.sha256()
+    for f in files:
+        f = Path(f)
+        digest.update(f.name.encode() + b"\0" + f.read_bytes())
+    return digest.hexdigest()[:16]
 
 
 def params_hash(section: BaseModel | dict[str, Any]) -> str:

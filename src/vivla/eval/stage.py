@@ -17,7 +17,7 @@ import numpy as np
 from tqdm import tqdm
 
 from vivla.atomic import write_text_atomic
-from vivla.config import EvalPolicyParams, Params, SimParams, params_hash
+from vivla.config import EvalPolicyParams, Params, SimParams, params_hash, sources_hash
 from vivla.data import schema
 from vivla.data.pairs import EPISODES_FILE
 from vivla.data.split import TaskSplit
@@ -75,10 +75,7 @@ def code_fingerprint() -> str:
     files = sorted(Path(vivla.sim.__file__).parent.glob("*.py")) + [
         here / "protocol.py", here / "runner.py", here / "policies.py",
         src / "policy" / "inference.py", src / "models" / "vivla" / "decoding.py"]
-    digest = hashlib.sha256()
-    for f in files:
-        digest.update(f.name.encode() + b"\0" + f.read_bytes())
-    return digest.hexdigest()[:16]
+    return sources_hash(files)
 
 
 def eval_fingerprint(params: Params, root: Path, experts_file: Path) -> str:

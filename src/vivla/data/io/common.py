@@ -10,6 +10,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
+from vivla.config import sources_hash
 from vivla.data.episode import Episode
 from vivla.data.store import EpisodeStore, EpisodeStoreWriter, StoreError
 
@@ -40,9 +41,8 @@ def input_fingerprint(inputs: Iterable[Path], options: dict[str, Any]) -> str:
     a run with the same fingerprint."""
     digest = hashlib.sha256(json.dumps(options, sort_keys=True, default=str).encode())
     data = Path(__file__).parents[1]
-    for code in sorted(Path(__file__).parent.glob("*.py")) + [
-            data / "episode.py", data / "store.py", data / "schema.py"]:
-        digest.update(code.name.encode() + b"\0" + code.read_bytes())
+    digest.update(sources_hash(sorted(Path(__file__).parent.glob("*.py")) + [
+        data / "episode.py", data / "store.py", data / "schema.py"]).encode())
     for src in inputs:
         src = Path(src).resolve()
         for f in sorted(src.rglob("*")) if src.is_dir() else [src]:

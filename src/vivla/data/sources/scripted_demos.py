@@ -11,7 +11,6 @@ episodes that LIBERO's ``check_success()`` accepted are kept.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import time
 import zlib
@@ -23,7 +22,7 @@ import numpy as np
 from tqdm import tqdm
 
 from vivla.atomic import write_json_atomic, write_text_atomic
-from vivla.config import DemoNoiseParams, Params, params_hash
+from vivla.config import DemoNoiseParams, Params, params_hash, sources_hash
 from vivla.data import schema
 from vivla.data.contact_sheet import contact_sheet
 from vivla.data.episode import Episode
@@ -165,11 +164,7 @@ def code_fingerprint() -> str:
     """Hash of the sources that decide what a demo looks like (vivla.sim and this module)."""
     import vivla.sim
 
-    files = sorted(Path(vivla.sim.__file__).parent.glob("*.py")) + [Path(__file__)]
-    digest = hashlib.sha256()
-    for f in files:
-        digest.update(f.name.encode() + b"\0" + f.read_bytes())
-    return digest.hexdigest()[:16]
+    return sources_hash(sorted(Path(vivla.sim.__file__).parent.glob("*.py")) + [Path(__file__)])
 
 
 def store_robot_type(params: Params) -> str:
