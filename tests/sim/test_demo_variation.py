@@ -3,16 +3,18 @@
 import numpy as np
 import pytest
 
+from vivla.config import DemoNoiseParams
+
 pytestmark = pytest.mark.sim
 
 
 def test_seeds_give_different_successful_trajectories():
-    from vivla.sim.demonstrator import DemoNoise, ScriptedDemonstrator, run_demo
+    from vivla.sim.demonstrator import ScriptedDemonstrator, run_demo
     from vivla.sim.env import EnvSpec, LiberoEnv
 
     env = LiberoEnv(EnvSpec("libero_object", 3, image_size=32))
     try:
-        runs = [run_demo(env, ScriptedDemonstrator(env, DemoNoise(), np.random.default_rng(s)),
+        runs = [run_demo(env, ScriptedDemonstrator(env, DemoNoiseParams(), np.random.default_rng(s)),
                          init_state_index=0, seed=s, max_steps=280) for s in (1, 2)]
     finally:
         env.close()

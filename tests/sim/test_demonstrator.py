@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from vivla.config import DemoNoiseParams
+
 pytestmark = pytest.mark.sim
 
 
@@ -19,9 +21,9 @@ def env():
 
 
 def test_demo_succeeds_with_expected_shapes(env):
-    from vivla.sim.demonstrator import DemoNoise, ScriptedDemonstrator, run_demo
+    from vivla.sim.demonstrator import ScriptedDemonstrator, run_demo
 
-    demo = ScriptedDemonstrator(env, DemoNoise(), np.random.default_rng(0))
+    demo = ScriptedDemonstrator(env, DemoNoiseParams(), np.random.default_rng(0))
     r = run_demo(env, demo, init_state_index=0, seed=0, max_steps=280)
 
     assert r.success and env.check_success()
@@ -61,12 +63,12 @@ def test_unsupported_goal_names_the_predicate(env, monkeypatch):
 
 
 def test_ur5e_demo_succeeds_and_releases():
-    from vivla.sim.demonstrator import ROBOTIQ_85, DemoNoise, ScriptedDemonstrator, run_demo
+    from vivla.sim.demonstrator import ROBOTIQ_85, ScriptedDemonstrator, run_demo
     from vivla.sim.env import EnvSpec, LiberoEnv
 
     with LiberoEnv(EnvSpec("libero_object", 0, robot="UR5e", cameras=("agentview",),
                            image_size=64)) as env:
-        demo = ScriptedDemonstrator(env, DemoNoise(), np.random.default_rng(0))
+        demo = ScriptedDemonstrator(env, DemoNoiseParams(), np.random.default_rng(0))
         r = run_demo(env, demo, init_state_index=0, seed=0, max_steps=280, post_success_steps=30)
         assert demo.ctx.scene.gripper is ROBOTIQ_85
         assert r.success and env.check_success()

@@ -40,6 +40,20 @@ def test_init_state_is_applied_exactly_for_panda():
         assert env.check_success() is False
 
 
+@pytest.mark.parametrize("robot", ["Panda", "UR5e"])
+def test_an_episode_does_not_depend_on_the_one_before(robot):
+    """robosuite keeps the integrated gripper command across soft resets; reset clears it."""
+    def episode(env):
+        env.reset(init_state_index=1, seed=1)
+        return np.array([env.step(np.array([0.3, 0.1, -0.2, 0, 0, 0, a]))[0]["state"]
+                         for a in [-1.0] * 5 + [1.0] * 10])
+
+    with LiberoEnv(EnvSpec("libero_object", 0, robot=robot, cameras=("agentview",),
+                           image_size=32)) as env:
+        first, after_a_closed_grip = episode(env), episode(env)
+    np.testing.assert_array_equal(after_a_closed_grip, first)
+
+
 def test_ur5e_gets_the_panda_scene_objects_and_steps():
     spec = dict(suite="libero_spatial", task_index=0, cameras=("agentview",), image_size=32)
     with LiberoEnv(EnvSpec(robot="Panda", **spec)) as panda:

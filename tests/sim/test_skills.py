@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from vivla.config import DemoNoiseParams
+
 pytestmark = pytest.mark.sim
 
 
@@ -74,11 +76,11 @@ def test_closes_an_open_drawer(env, monkeypatch):
 
 def test_goals_are_chained_open_first_close_last(env, monkeypatch):
     """Listed close-first, the plan still opens the drawer, fills it, then closes it."""
-    from vivla.sim.demonstrator import DemoNoise, EpisodeParams, PlanContext, Scene, plan_goal
+    from vivla.sim.demonstrator import EpisodeParams, PlanContext, Scene, plan_goal
 
     region = "wooden_cabinet_1_top_region"
     env.reset(init_state_index=0, seed=0)
-    ctx = PlanContext(Scene(env), EpisodeParams(1.0, np.random.default_rng(3), DemoNoise()))
+    ctx = PlanContext(Scene(env), EpisodeParams(1.0, np.random.default_rng(3), DemoNoiseParams()))
     plan = plan_goal(ctx, [["close", region], ["in", "akita_black_bowl_1", region]])
     first_phases = [next(iter(make())).name for make in plan]
     # (The bowl may first be moved out of the open drawer's way: one more pick in front.)

@@ -160,6 +160,11 @@ class LiberoEnv:
         """
         self._env.seed(seed)
         raw = self._env.reset()
+        # robosuite integrates gripper commands into ``current_action`` and keeps
+        # it across soft resets, so without this an episode would start from the
+        # previous episode's last grip and its trajectory depend on that history.
+        for robot in self._env.robots:
+            robot.gripper.current_action = np.zeros_like(robot.gripper.current_action)
         if init_state_index is not None:
             state = self.init_states[init_state_index]
             if self.spec.robot == "Panda":
