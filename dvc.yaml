@@ -148,6 +148,7 @@ stages:
       - policy.holdout_init_states
       - policy.random_shift_px
       - policy.state_key
+      - policy.wrist_image_key
       - policy.model
       - policy.mix
       - policy.pretrain
@@ -180,6 +181,7 @@ stages:
       - policy.holdout_init_states
       - policy.random_shift_px
       - policy.state_key
+      - policy.wrist_image_key
       - policy.mix
       - policy.posttrain
       - policy.seed
@@ -212,6 +214,7 @@ stages:
       - policy.eval
       - policy.holdout_init_states
       - policy.state_key
+      - policy.wrist_image_key
       - policy.posttrain.robot
     metrics:
       - ${metrics_dir}/policy.json:

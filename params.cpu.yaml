@@ -131,6 +131,7 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
   random_shift_px: 4          # training augmentation of the agent observation (paper: 0)
   store_cache_files: null     # data files a store keeps read while training (null = all)
   state_key: observation.state
+  wrist_image_key: observation.images.wrist   # read when model.wrist_view
   model:                      # ViVLAConfig; a small random Qwen2.5-VL (same class as the paper's)
     backbone: null            # null = TINY_BACKBONE (text 128 x 3 layers, vision 64 x 2)
     backbone_path: null       # pretrained Qwen2.5-VL folder at the paper scale
@@ -149,6 +150,7 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     action_decoder_context: act_and_observation   # what the decoder pools: act (the ACT states
                               # only, the paper's) or act_and_observation (README: why here)
     state_dim: 8              # proprioceptive state into the action decoder (paper: 0, none)
+    wrist_view: true          # the wrist camera's frame after the static one (paper: false; README)
     decoding: parallel        # or autoregressive (the paper's ablation)
     temporal_mask_max: 0.5    # masking ratios ~ U[0, max] (paper: 0.5, 0.5)
     spatial_mask_max: 0.5
@@ -218,7 +220,7 @@ eval:                         # stage `eval_libero`: the LIBERO protocol (see DE
   max_steps: null             # null = the protocol's 220 / 280 / 300 / 520 per suite
   workers: 2                  # simulator processes; the policy is batched across them
   worker_timeout_s: 300        # a worker silent this long (build, reset or a chunk) is killed
-  cameras: [agentview]        # what the policy reads (null = sim.cameras; a wrist view costs ~30 ms/step)
+  cameras: [agentview, robot0_eye_in_hand]   # what the policy reads (null = sim.cameras; a wrist view costs ~30 ms/step)
   hard_reset: true            # rebuild the model per trial: outcomes independent of worker history
   seed: 0
   pairs: data/pairs           # its episodes.parquet lists the expert episodes

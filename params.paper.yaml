@@ -125,6 +125,7 @@ policy:                       # ViVLA at the paper's scale (Qwen2.5-VL from a lo
   random_shift_px: 0          # no augmentation in the paper
   store_cache_files: 8        # data files a store keeps read while training (the store outgrows memory)
   state_key: observation.state
+  wrist_image_key: observation.images.wrist   # read when model.wrist_view
   model:
     backbone: null            # taken from backbone_path
     backbone_path: models/Qwen2.5-VL-3B-Instruct   # a local copy; never downloaded
@@ -142,6 +143,7 @@ policy:                       # ViVLA at the paper's scale (Qwen2.5-VL from a lo
     action_decoder_heads: 8
     action_decoder_context: act   # the paper: the decoder pools the ACT states only
     state_dim: 0              # the paper: no proprioception
+    wrist_view: false         # the static camera only (a wrist camera: the paper's suggested remedy)
     decoding: parallel
     temporal_mask_max: 0.5    # paper: ratios in [0, 0.5] for both
     spatial_mask_max: 0.5

@@ -130,6 +130,7 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
   random_shift_px: 0          # training augmentation of the agent observation (paper: 0)
   store_cache_files: null     # data files a store keeps read while training (null = all)
   state_key: observation.state
+  wrist_image_key: observation.images.wrist   # read when model.wrist_view
   model:                      # ViVLAConfig; a small random Qwen2.5-VL (same class as the paper's)
     backbone: null            # null = TINY_BACKBONE (text 128 x 3 layers, vision 64 x 2)
     backbone_path: null       # pretrained Qwen2.5-VL folder at the paper scale
@@ -148,6 +149,7 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     action_decoder_context: act_and_observation   # what the decoder pools: act (the ACT states
                               # only, the paper's) or act_and_observation (README: why here)
     state_dim: 8              # proprioceptive state into the action decoder (paper: 0, none)
+    wrist_view: false         # the wrist camera's frame after the static one (paper: false)
     decoding: parallel        # or autoregressive (the paper's ablation)
     temporal_mask_max: 0.5    # masking ratios ~ U[0, max] (paper: 0.5, 0.5)
     spatial_mask_max: 0.5

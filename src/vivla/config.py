@@ -316,6 +316,9 @@ class PolicyModelParams(StrictModel):
         "those and the agent observation's final visual states.")
     state_dim: NonNegInt = Field(default=0, description="Proprioceptive state given to the action "
                                  "decoder (0: none, the paper; LIBERO's state has 8).")
+    wrist_view: bool = Field(default=False, description="The agent observation also holds the "
+                             "wrist camera's frame, after the static one (false: the static camera "
+                             "only, the paper).")
     decoding: Literal["parallel", "autoregressive"] = "parallel"
     temporal_mask_max: Annotated[float, Field(ge=0, lt=1)] = 0.5
     spatial_mask_max: Annotated[float, Field(ge=0, lt=1)] = 0.5
@@ -411,6 +414,8 @@ class PolicyParams(StrictModel):
         "this many pixels (replicate-padded crop; 0: off, the paper).")
     state_key: str = Field(default="observation.state", description="Proprioceptive state "
                            "column of the stores (read when model.state_dim > 0).")
+    wrist_image_key: str = Field(default="observation.images.wrist", description="Wrist camera "
+                                 "column of the stores (read when model.wrist_view).")
     mix: PolicyMixParams = PolicyMixParams()
     pretrain: PolicyTrainParams = PolicyTrainParams()
     posttrain: PosttrainParams = PosttrainParams()

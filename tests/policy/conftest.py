@@ -43,6 +43,8 @@ def _write_project(root):
         for robot in ("Panda", "UR5e"):
             for init in range(3):   # three scenes: one can be held out of training entirely
                 ep = square_episode(task, robot, init)
+                # a wrist camera that differs from the static one (wrist_view tests)
+                ep.frames["observation.images.wrist"] = 255 - ep.frames["observation.images.agentview"]
                 ep.action = np.tile(np.r_[np.eye(7)[t] * 0.5, [1.0 if init else -1.0]][:7],
                                     (len(ep.action), 1)).astype(np.float32)
                 writer.add(ep, f"e{k}")

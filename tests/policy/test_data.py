@@ -48,3 +48,22 @@ def train_mix():
     from vivla.policy.data import SampleMix
 
     return SampleMix(0.0, 0.0, 0.0)
+
+
+def test_a_wrist_view_model_gets_both_cameras_of_the_same_frame(policy_project):
+    params = policy_params(model={"wrist_view": True, "action_decoder_context": "act_and_observation"},
+                           random_shift_px=0)
+    config = policy_config(params.policy, {"codebook_size": 8, "num_latent_tokens": 2, "horizon": 4})
+    data = dataset(params, policy_project, config)
+    sample = data.sample(np.random.default_rng(0), train_mix(), *data.action_stats())
+    assert sample.observation.shape == (2, 32, 32, 3)
+    np.testing.assert_array_equal(sample.observation[1], 255 - sample.observation[0])
+    shifted = dataset(params.model_copy(update={"policy": params.policy.model_copy(
+        update={"random_shift_px": 3})}), policy_project, config, augment=True)
+    assert shifted.sample(np.random.default_rng(0), train_mix(),
+                          *data.action_stats()).observation.shape == (2, 32, 32, 3)
+    from vivla.policy.data import PairDataset
+
+    with pytest.raises(ValueError, match="wrist_image_key"):
+        PairDataset(policy_project, "data/pairs", "data/lat_labels", config,
+                    "observation.images.agentview", 4, 20.0, wrist_image_key=None)

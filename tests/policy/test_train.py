@@ -220,6 +220,20 @@ def test_policy_executes_part_of_each_chunk_with_a_binary_gripper():
         ViVLAPolicy(model, tok, actions_per_call=5)
 
 
+def test_a_wrist_view_policy_reads_both_cameras():
+    from tests.models.vivla.conftest import make_policy
+    from vivla.policy.inference import ViVLAPolicy
+
+    model, tok, _ = make_policy(wrist_view=True, action_decoder_context="act_and_observation")
+    policy = ViVLAPolicy(model, tok)
+    assert policy.cameras == ("agentview", "robot0_eye_in_hand")
+    static, wrist = np.zeros((32, 32, 3), np.uint8), np.ones((32, 32, 3), np.uint8)
+    frame = policy._frame({"images": {"robot0_eye_in_hand": wrist, "agentview": static}})
+    assert frame.shape == (2, 32, 32, 3) and frame[1].min() == 1 and frame[0].max() == 0
+    with pytest.raises(KeyError, match="no camera 'robot0_eye_in_hand'"):
+        policy._frame({"images": {"agentview": static}})
+
+
 def test_data_loader_workers_give_the_same_training(policy_project, tmp_path):
     """Batches built in a worker process are those built in the trainer: same weights."""
     from safetensors.torch import load_file

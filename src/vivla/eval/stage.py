@@ -154,6 +154,10 @@ def run_eval_libero(params: Params, root: Path, tracker=None,
     if todo:
         factory = policy_factory or make_policy
         policy = factory(ev.policy, root, ev.seed)
+        missing = [c for c in getattr(policy, "cameras", ()) if c not in sim.cameras]
+        if missing:
+            raise EvalError(f"eval.cameras: the policy reads cameras {list(policy.cameras)} but "
+                            f"the evaluation renders {list(sim.cameras)}; add {missing}")
         runner = TrialRunner(policy, lambda t: EnvSpec.from_params(sim, t.suite, t.task_index,
                                                                    ev.robot),
                              ev.workers, params.sim.settle_steps, videos, camera,

@@ -53,11 +53,15 @@ class PairDataset:
                  agent_embodiments: list[str] | None = None,
                  holdout_init_states: list[int] | None = None, holdout: bool = False,
                  state_key: str = schema.STATE_KEY, random_shift_px: int = 0,
-                 store_cache_files: int | None = None):
+                 store_cache_files: int | None = None, wrist_image_key: str | None = None):
         """``holdout_init_states``: training (``holdout=False``) drops every pair whose agent
         OR expert episode starts from one of these init states, so a held-out scene is never a
         training input; ``holdout=True`` keeps the pairs whose agent starts from one.
-        ``store_cache_files``: data files each store keeps read (None: all of them)."""
+        ``store_cache_files``: data files each store keeps read (None: all of them).
+        ``wrist_image_key``: the wrist camera's column, read for a model with ``wrist_view``."""
+        if config.wrist_view and not wrist_image_key:
+            raise ValueError("the model reads a wrist view (wrist_view) but no wrist_image_key "
+                             "names the stores' wrist camera column")
         path = root / pairs_dir / PAIRS_FILE
         if not path.exists():
             raise FileNotFoundError(f"{path}: missing; run the `pairs` stage first")
@@ -81,6 +85,7 @@ class PairDataset:
         self.root, self.config, self.image_key = root, config, image_key
         self.horizon, self.fps = horizon, fps
         self.state_key, self.random_shift_px = state_key, random_shift_px
+        self.wrist_image_key = wrist_image_key
         self.store_cache_files = store_cache_files
         self.labels = read_labels(root / labels_dir)
         self.stores: dict[str, EpisodeStore] = {}
@@ -128,12 +133,15 @@ class PairDataset:
         return state
 
     def agent_step(self, store: str, ep: int, t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(observation, agent codes (agent_latents, l_z), actions (chunk, 7) raw, mask)."""
+        """(observation (H, W, 3), or (2, H, W, 3) with the wrist view; agent codes
+        (agent_latents, l_z); actions (chunk, 7) raw; mask)."""
         c = self.config
         s = self.store(store)
         codes = self.labels[(store, ep)]
         length = len(codes) + self.horizon
         obs = s.read_frames(ep, self.image_key, [t])[0]
+        if c.wrist_view:
+            obs = np.stack([obs, s.read_frames(ep, self.wrist_image_key, [t])[0]])
         steps = np.minimum(t + self.horizon * np.arange(c.agent_latents), len(codes) - 1)
         idx = np.arange(t, t + c.action_chunk)
         mask = (idx < length).astype(np.float32)
@@ -149,7 +157,8 @@ class PairDataset:
         t = int(rng.integers(n_codes))
         obs, agent_codes, actions, mask = self.agent_step(a_store, a_ep, t)
         if self.random_shift_px:
-            obs = random_shift(obs, self.random_shift_px, rng)
+            obs = (random_shift(obs, self.random_shift_px, rng) if obs.ndim == 3 else
+                   np.stack([random_shift(view, self.random_shift_px, rng) for view in obs]))
         video = times = expert_codes = None
         if kind != "no_video":
             video, times, expert_codes = self.expert_video(row.expert_store, int(row.expert_episode))

@@ -24,12 +24,13 @@ from vivla.models.vivla.processing_vivla import sample_video_frames
 from vivla.policy.interface import Observation
 
 DEFAULT_CAMERA = "agentview"
+DEFAULT_WRIST_CAMERA = "robot0_eye_in_hand"
 
 
 class ViVLAPolicy:
     def __init__(self, model: ViVLAForActionPrediction, tokenizer, fps: float = 20.0,
                  camera: str = DEFAULT_CAMERA, actions_per_call: int | None = None,
-                 binarize_gripper: bool = True):
+                 binarize_gripper: bool = True, wrist_camera: str = DEFAULT_WRIST_CAMERA):
         chunk = model.config.action_chunk
         if actions_per_call is not None and not 1 <= actions_per_call <= chunk:
             raise ValueError(f"actions_per_call must be in [1, {chunk}] (the model's action_chunk), "
@@ -39,6 +40,8 @@ class ViVLAPolicy:
         self.model = model.eval()
         self.builder = SequenceBuilder(model.config, tokenizer)
         self.fps, self.camera = fps, camera
+        # the observation's cameras, in the order the model was trained on
+        self.cameras = (camera, wrist_camera) if model.config.wrist_view else (camera,)
         self._episodes: dict[int, tuple[Prefix, str | None]] = {}
         self.last_output = None
 
@@ -74,10 +77,15 @@ class ViVLAPolicy:
         return chunk
 
     def _frame(self, observation: Observation) -> np.ndarray:
+        """The model's observation: (H, W, 3), or (2, H, W, 3) static and wrist camera."""
         images = observation["images"] if "images" in observation else observation
-        if self.camera not in images:
-            raise KeyError(f"observation has no camera {self.camera!r}; cameras: {sorted(images)}")
-        return images[self.camera]
+        missing = [c for c in self.cameras if c not in images]
+        if missing:
+            raise KeyError(f"observation has no camera {missing[0]!r} (the policy reads "
+                           f"{list(self.cameras)}); cameras: {sorted(images)}")
+        if len(self.cameras) == 1:
+            return images[self.camera]
+        return np.stack([images[c] for c in self.cameras])
 
     def act(self, observations: dict[int, Observation]) -> dict[int, np.ndarray]:
         missing = [s for s in observations if s not in self._episodes]

@@ -80,7 +80,7 @@ def dataset(params: Params, root: Path, config: ViVLAConfig, split: str = "seen"
                        split=split, agent_embodiments=agent_embodiments,
                        holdout_init_states=held, holdout=holdout,
                        state_key=p.state_key, random_shift_px=p.random_shift_px if augment else 0,
-                       store_cache_files=p.store_cache_files)
+                       store_cache_files=p.store_cache_files, wrist_image_key=p.wrist_image_key)
 
 
 def learning_rate(train: PolicyTrainParams, step: int) -> float:
@@ -247,7 +247,7 @@ def train_loop(name: str, trainer: PolicyTrainer, ckpt: Path, tracker=None) -> d
 def _fingerprint(stage: str, config: ViVLAConfig, policy: PolicyParams, train: PolicyTrainParams,
                  extra: dict | None = None) -> str:
     data = policy.model_dump(include={"pairs", "labels", "image_key", "fps", "holdout_init_states",
-                                      "random_shift_px", "state_key"})
+                                      "random_shift_px", "state_key", "wrist_image_key"})
     # data_workers changes how batches are built, not which: a resume may change it
     return params_hash({"stage": stage, "config": config.to_dict(),
                         "train": train.model_dump(exclude={"data_workers"}), "data": data,

@@ -7,14 +7,19 @@ import torch
 from tests.models.vivla.conftest import make_policy, make_sample
 from vivla.models.vivla.decoding import encode_prefix, parallel_decode, token_by_token
 
-# the paper's decoder (ACT states) and the one that also pools the observation and a state
+# the paper's decoder (ACT states), the one that also pools the observation and a state,
+# and that one with the wrist camera's frame as a second observation image
 DECODERS = pytest.mark.parametrize("decoder", [
-    {}, {"action_decoder_context": "act_and_observation", "state_dim": 8}], ids=["act", "obs+state"])
+    {}, {"action_decoder_context": "act_and_observation", "state_dim": 8},
+    {"action_decoder_context": "act_and_observation", "state_dim": 8, "wrist_view": True}],
+    ids=["act", "obs+state", "obs+wrist+state"])
 
 
 def _with_state(model, sample):
     if model.config.state_dim:
         sample.state = np.linspace(-1, 1, model.config.state_dim).astype(np.float32)
+    if model.config.wrist_view:
+        sample.observation = np.stack([sample.observation, 255 - sample.observation[::-1]])
     return sample
 
 
@@ -116,3 +121,17 @@ def test_cached_prefix_equals_recomputing_the_whole_sequence():
     # the parallel layout's step part is the encoded sequence after the prefix, minus the end token
     torch.testing.assert_close(step[0], full[0, prefix.length: len(e) - 1], rtol=1e-4, atol=1e-5)
     assert lay.ids == e.input_ids[prefix.length: len(e) - 1].tolist()
+
+
+@torch.no_grad()
+def test_the_wrist_view_reaches_the_actions():
+    model, _, builder = make_policy(seed=8, action_decoder_context="act_and_observation",
+                                    wrist_view=True)
+    s = _with_state(model, make_sample(model.config, "full", seed=9))
+    prefix = encode_prefix(model, builder, s.video, s.video_times)
+    other_wrist = np.stack([s.observation[0], np.zeros_like(s.observation[1])])
+    a, b = (parallel_decode(model, builder, [prefix], [obs], [s.instruction]).actions
+            for obs in (s.observation, other_wrist))
+    assert np.abs(a - b).max() > 1e-4
+    with pytest.raises(ValueError, match="wrist_view=True"):
+        parallel_decode(model, builder, [prefix], [s.observation[0]], [s.instruction])

@@ -163,3 +163,22 @@ def test_wrong_video_length_is_an_error(tiny_policy):
     s.video = s.video[:2]
     with pytest.raises(ValueError, match="video_frames"):
         builder.encode(s, None)
+
+
+def test_the_wrist_view_is_a_second_observation_image():
+    from tests.models.vivla.conftest import make_policy
+
+    model, _, builder = make_policy(wrist_view=True, action_decoder_context="act_and_observation")
+    c = model.config
+    s = make_sample(c, "no_video")
+    static, wrist = s.observation, 255 - s.observation
+    s.observation = np.stack([static, wrist])
+    e = builder.encode(s, None)
+    per_image = (c.image_size // 28) ** 2
+    assert e.input_ids.tolist().count(builder.ids.image_pad) == 2 * per_image == c.observation_tokens
+    assert [v.grid_thw for v in e.vision] == [(1, c.image_size // 14, c.image_size // 14)] * 2
+    torch.testing.assert_close(e.vision[0].pixels, builder.image_item(static).pixels)
+    torch.testing.assert_close(e.vision[1].pixels, builder.image_item(wrist).pixels)
+    for wrong in (static, np.stack([static] * 3)):
+        with pytest.raises(ValueError, match="the model takes 2 image"):
+            builder.encode(PolicySample(observation=wrong, instruction="x", kind="no_video"))

@@ -53,6 +53,9 @@ class ViVLAConfig(PretrainedConfig):
             ACT states barely vary with the input, see README "cpu scale").
         state_dim (`int`, 0): size of the proprioceptive state given to the action decoder
             as one more pooled token (0: none [the paper]; LIBERO's is 8).
+        wrist_view (`bool`, False): the agent observation is two images, the static camera's
+            and then the wrist camera's [False: the static camera only; the paper's
+            limitations name a wrist camera as the direct remedy for imprecise grasps].
         action_mean, action_std (`list[float]`): normalisation of actions (from the data);
             state_mean, state_std: the same for the state.
         decoding (`str`, "parallel"): "parallel" (query tokens, one forward per block) or
@@ -71,7 +74,7 @@ class ViVLAConfig(PretrainedConfig):
                  video_latents: int = 8, agent_latents: int = 1, num_action_queries: int = 4,
                  action_chunk: int = 8, action_dim: int = 7, action_decoder_hidden: int = 128,
                  action_decoder_heads: int = 4, action_decoder_context: str = "act",
-                 state_dim: int = 0, action_mean: list[float] | None = None,
+                 state_dim: int = 0, wrist_view: bool = False, action_mean: list[float] | None = None,
                  action_std: list[float] | None = None, state_mean: list[float] | None = None,
                  state_std: list[float] | None = None, decoding: str = "parallel",
                  temporal_mask_max: float = 0.5, spatial_mask_max: float = 0.5,
@@ -115,6 +118,7 @@ class ViVLAConfig(PretrainedConfig):
         self.action_decoder_heads = action_decoder_heads
         self.action_decoder_context = action_decoder_context
         self.state_dim = state_dim
+        self.wrist_view = bool(wrist_view)
         self.action_mean = list(action_mean) if action_mean is not None else [0.0] * action_dim
         self.action_std = list(action_std) if action_std is not None else [1.0] * action_dim
         self.state_mean = list(state_mean) if state_mean is not None else [0.0] * state_dim
@@ -129,8 +133,13 @@ class ViVLAConfig(PretrainedConfig):
         super().__init__(**kwargs)
 
     @property
+    def observation_views(self) -> int:
+        """Images of one agent observation: the static camera's, and the wrist's if read."""
+        return 2 if self.wrist_view else 1
+
+    @property
     def observation_tokens(self) -> int:
-        """Merged visual tokens of one agent observation (an image of image_size px)."""
+        """Merged visual tokens of one agent observation (its images of image_size px)."""
         vision = self.backbone.get("vision_config", {})
         side = self.image_size // (vision.get("patch_size", 14) * vision.get("spatial_merge_size", 2))
-        return side * side
+        return side * side * self.observation_views

@@ -192,8 +192,8 @@ class ViVLAForActionPrediction(PreTrainedModel):
         return hidden @ (w if token_ids is None else w[token_ids]).T
 
     def observation_states(self, hidden: torch.Tensor, input_ids: torch.Tensor) -> torch.Tensor | None:
-        """Final states (B, m, D) of the agent observation's visual tokens (the only image of a
-        sequence) when the action decoder pools them, else None."""
+        """Final states (B, m, D) of the agent observation's visual tokens (its images are the
+        only images of a sequence) when the action decoder pools them, else None."""
         if self.config.action_decoder_context == "act":
             return None
         is_obs = input_ids.to(hidden.device) == self.token_ids.image_pad

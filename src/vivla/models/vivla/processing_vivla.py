@@ -2,7 +2,7 @@
 
 One sample is laid out as (the paper's order)::
 
-    <|im_start|>user\n [video] [agent observation] instruction <|im_end|>\n<|im_start|>assistant\n
+    <|im_start|>user\n [video] [agent observation: static camera (, wrist)] instruction <|im_end|>\n<|im_start|>assistant\n
     START_LACT_n  q q ... q      expert video's latent actions (fine-grained reasoning)
     START_LACT_m  q ... q        the agent's next latent actions
     START_ACT_k   a ... a        robot action queries (pooled by the action decoder)
@@ -44,7 +44,8 @@ IMAGE_STD = (0.26862954, 0.26130258, 0.27577711)
 class PolicySample:
     """One training or evaluation sample before tokenisation."""
 
-    observation: np.ndarray                    # uint8 (H, W, 3): the agent's current frame
+    observation: np.ndarray                    # uint8 (H, W, 3) the agent's current frame, or
+                                               # (2, H, W, 3) static and wrist (wrist_view)
     instruction: str
     video: np.ndarray | None = None            # uint8 (F, H, W, 3): the expert video
     video_times: np.ndarray | None = None      # (F,) seconds of each video frame
@@ -254,6 +255,20 @@ class SequenceBuilder:
                    self.merged, self.merged, None, 0)
         lay.text([ids.vision_end])
 
+    def observation_views(self, observation: np.ndarray) -> np.ndarray:
+        """The observation as (views, H, W, 3); its view count must be the model's."""
+        obs = np.asarray(observation)
+        views = obs[None] if obs.ndim == 3 else obs
+        want = self.config.observation_views
+        if views.ndim != 4 or views.shape[0] != want or views.shape[-1] != 3:
+            raise ValueError(f"the agent observation has shape {obs.shape}; the model takes {want} "
+                             f"image(s) (H, W, 3) (wrist_view={self.config.wrist_view})")
+        return views
+
+    def _observation(self, lay: _Layout, vision: list[VisionItem], observation: np.ndarray) -> None:
+        for frame in self.observation_views(observation):
+            self._image(lay, vision, frame)
+
     def _check_video(self, video: np.ndarray, times: np.ndarray | None) -> np.ndarray:
         f = self.config.video_frames
         if video.shape[0] != f:
@@ -276,7 +291,7 @@ class SequenceBuilder:
 
     def prompt_rest(self, lay: _Layout, vision: list[VisionItem], observation: np.ndarray,
                     instruction: str | None) -> None:
-        self._image(lay, vision, observation)
+        self._observation(lay, vision, observation)
         lay.text(self.instruction_ids(instruction))
         lay.text(self.footer)
 
@@ -373,7 +388,7 @@ class SequenceBuilder:
         ids = self.ids
         for part in (np.arange(0, j), None, np.arange(j, num_groups)):
             if part is None:
-                self._image(lay, vision, sample.observation)
+                self._observation(lay, vision, sample.observation)
             elif len(part):
                 lay.text([ids.vision_start])
                 vision.append(self.video_item(video, part, None))
