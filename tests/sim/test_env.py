@@ -4,8 +4,6 @@ import pytest
 from vivla.config import SUITES
 from vivla.sim.env import NOOP_ACTION, EnvSpec, LiberoEnv, task_info
 
-pytestmark = pytest.mark.sim
-
 
 def _object_positions(env):
     """World positions of the movable objects (bodies with a free joint)."""
@@ -14,6 +12,7 @@ def _object_positions(env):
     return {m.body_id2name(b): d.body_xpos[b].copy() for b in bodies}
 
 
+@pytest.mark.sim
 @pytest.mark.parametrize("suite", SUITES)
 def test_every_suite_makes_resets_and_steps(suite):
     with LiberoEnv(EnvSpec(suite, 1, image_size=64)) as env:
@@ -33,6 +32,7 @@ def test_every_suite_makes_resets_and_steps(suite):
         np.testing.assert_array_equal(obs["images"]["agentview"], raw[::-1, ::-1])
 
 
+@pytest.mark.sim
 def test_init_state_is_applied_exactly_for_panda():
     with LiberoEnv(EnvSpec("libero_object", 0, cameras=("agentview",), image_size=32)) as env:
         env.reset(init_state_index=5)
@@ -40,6 +40,7 @@ def test_init_state_is_applied_exactly_for_panda():
         assert env.check_success() is False
 
 
+@pytest.mark.sim
 @pytest.mark.parametrize("robot", ["Panda", "UR5e"])
 def test_an_episode_does_not_depend_on_the_one_before(robot):
     """robosuite keeps the integrated gripper command across soft resets; reset clears it."""
@@ -54,6 +55,7 @@ def test_an_episode_does_not_depend_on_the_one_before(robot):
     np.testing.assert_array_equal(after_a_closed_grip, first)
 
 
+@pytest.mark.sim
 def test_ur5e_gets_the_panda_scene_objects_and_steps():
     spec = dict(suite="libero_spatial", task_index=0, cameras=("agentview",), image_size=32)
     with LiberoEnv(EnvSpec(robot="Panda", **spec)) as panda:

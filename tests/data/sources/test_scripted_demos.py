@@ -1,4 +1,5 @@
-"""The `demos` stage end to end on one task, and its resume after an interruption."""
+"""The `demos` stage end to end on one task, and its resume after an interruption (the tests
+marked `sim` run the simulator; the rest are pure Python)."""
 
 import json
 from pathlib import Path
@@ -8,8 +9,6 @@ import pytest
 from vivla.cli import run_stage
 from vivla.data.sources import scripted_demos
 from vivla.data.store import EpisodeStore, EpisodeStoreWriter
-
-pytestmark = pytest.mark.sim
 
 
 def _params_file(tmp_path, episodes=1, **demos):
@@ -23,6 +22,7 @@ def _params_file(tmp_path, episodes=1, **demos):
     return str(path)
 
 
+@pytest.mark.sim
 def test_demos_stage_writes_a_store_of_successful_episodes_and_metrics(tmp_path):
     metrics = run_stage("demos", _params_file(tmp_path), [], tmp_path)
     store = EpisodeStore(tmp_path / "data/demos")
@@ -47,6 +47,7 @@ def test_demos_stage_writes_a_store_of_successful_episodes_and_metrics(tmp_path)
     assert f"| libero_object | 0 | {t['successes']}/{t['attempts']}" in table
 
 
+@pytest.mark.sim
 def test_interrupted_demos_resume_without_redoing_attempts(tmp_path, monkeypatch):
     params = _params_file(tmp_path, episodes=2, max_attempts_per_task=3)
 
@@ -84,6 +85,7 @@ def test_attempt_seeds_differ_per_task_and_attempt():
     assert len(seeds) == 50
 
 
+@pytest.mark.sim
 def test_a_simulator_error_fails_one_attempt_not_the_stage(tmp_path, monkeypatch):
     from vivla.sim import demonstrator
 
@@ -104,6 +106,7 @@ def test_a_simulator_error_fails_one_attempt_not_the_stage(tmp_path, monkeypatch
     assert failed["error"] == "RuntimeError: mujoco: simulation unstable"
 
 
+@pytest.mark.sim
 def test_an_unsupported_plan_fails_each_attempt_with_the_reason(tmp_path, monkeypatch):
     from vivla.sim.demonstrator import UnsupportedTaskError
 
@@ -124,6 +127,7 @@ def test_an_unsupported_plan_fails_each_attempt_with_the_reason(tmp_path, monkey
     assert summary["tasks_below_0.9"] == ["Panda/libero_object/0"]
 
 
+@pytest.mark.sim
 def test_a_robot_starts_its_attempts_from_its_first_init_state(tmp_path, monkeypatch):
     from vivla.sim.demonstrator import UnsupportedTaskError
 
@@ -158,6 +162,7 @@ def test_jobs_cover_every_robot_and_task_longest_suite_first():
     assert {j.max_steps for j in jobs if j.spec.suite == "libero_object"} == {400}
 
 
+@pytest.mark.sim
 def test_changed_demonstrator_code_discards_the_partial_attempts(tmp_path, monkeypatch):
     from vivla.sim.demonstrator import UnsupportedTaskError
 
