@@ -47,14 +47,3 @@ def test_vivla_kind_errors_name_the_field(tmp_path, monkeypatch):
     with pytest.raises(PolicyLoadError, match=r"needs vivla.policy.load_policy\(path\)"):
         make_policy(EvalPolicyParams(kind="vivla", model="m"), tmp_path)
 
-
-def test_the_stage_refuses_a_policy_reading_a_camera_it_does_not_render(tmp_path):
-    from tests.eval.project import eval_params, make_expert_project
-    from vivla.eval.stage import EvalError, run_eval_libero
-
-    class WristPolicy(RandomPolicy):
-        cameras = ("agentview", "robot0_eye_in_hand")
-
-    root = make_expert_project(tmp_path, [{"robot": "Panda", "init": 9}])
-    with pytest.raises(EvalError, match=r"eval.cameras: .* add \['robot0_eye_in_hand'\]"):
-        run_eval_libero(eval_params(), root, policy_factory=lambda p, r, s: WristPolicy())

@@ -107,7 +107,7 @@ def policy_fingerprint(p: EvalPolicyParams, root: Path) -> str:
                 for block in iter(lambda fh=fh: fh.read(1 << 20), b""):
                     digest.update(block)
     elif p.kind == "scripted":
-        from vivla.data.sources.scripted_demos import code_fingerprint
+        from vivla.data.sources.scripted_demos import demo_code_fingerprint
 
-        digest.update(code_fingerprint().encode())
+        digest.update(demo_code_fingerprint().encode())
     return digest.hexdigest()[:16]

@@ -65,7 +65,7 @@ class ExpertVideos:
         return self._videos[k]
 
 
-def code_fingerprint() -> str:
+def trial_code_fingerprint() -> str:
     """Hash of the code that decides a trial's outcome (simulator, eval protocol, and how
     the ViVLA policy turns a model's output into executed actions)."""
     import vivla.sim
@@ -78,15 +78,23 @@ def code_fingerprint() -> str:
     return sources_hash(files)
 
 
+# How trials are run, or which of them are planned: a trial's outcome depends on neither
+# (its seed and expert video are functions of its key), so a run over a subset of tasks
+# or trials resumes into a larger one.
+NOT_FINGERPRINTED = ("workers", "worker_timeout_s", "report_dir", "suites", "tasks",
+                     "trials_per_task", "conditions", "seen_conditions")
+
+
 def eval_fingerprint(params: Params, root: Path, experts_file: Path) -> str:
+    """What decides each trial's outcome; records under another fingerprint are not reused."""
     ev = params.eval.model_dump(mode="json")
-    for k in ("workers", "worker_timeout_s", "report_dir"):  # how, not what, is evaluated
+    for k in NOT_FINGERPRINTED:
         ev.pop(k)
     return params_hash({"eval": ev, "sim": eval_sim(params).model_dump(mode="json"),
                         "split": params.split.model_dump(mode="json"),
                         "policy": policy_fingerprint(params.eval.policy, root),
                         "experts": hashlib.sha256(experts_file.read_bytes()).hexdigest()[:16],
-                        "code": code_fingerprint()})
+                        "code": trial_code_fingerprint()})
 
 
 def eval_sim(params: Params) -> SimParams:

@@ -175,7 +175,7 @@ def test_changed_demonstrator_code_discards_the_partial_attempts(tmp_path, monke
     monkeypatch.setattr("vivla.sim.demonstrator.run_demo", unsupported)
     params = _params_file(tmp_path, max_attempts_per_task=1)
     for code, expected_calls in [("v1", 1), ("v1", 1), ("v2", 2)]:
-        monkeypatch.setattr(scripted_demos, "code_fingerprint", lambda code=code: code)
+        monkeypatch.setattr(scripted_demos, "demo_code_fingerprint", lambda code=code: code)
         with pytest.raises(scripted_demos.DemosError):
             run_stage("demos", params, [], tmp_path)
         # Same code: the recorded attempt is reused; new code: it is made again.
@@ -183,8 +183,8 @@ def test_changed_demonstrator_code_discards_the_partial_attempts(tmp_path, monke
 
 
 def test_code_fingerprint_covers_the_simulator_package():
-    assert scripted_demos.code_fingerprint() == scripted_demos.code_fingerprint()
-    assert len(scripted_demos.code_fingerprint()) == 16
+    assert scripted_demos.demo_code_fingerprint() == scripted_demos.demo_code_fingerprint()
+    assert len(scripted_demos.demo_code_fingerprint()) == 16
 
 
 def test_success_table_marks_the_tasks_below_0_9():

@@ -160,7 +160,7 @@ def demo_jobs(params: Params, root: Path) -> list[TaskJob]:
     return sorted(jobs, key=lambda j: j.spec.suite != "libero_10")
 
 
-def code_fingerprint() -> str:
+def demo_code_fingerprint() -> str:
     """Hash of the sources that decide what a demo looks like (vivla.sim and this module)."""
     import vivla.sim
 
@@ -262,7 +262,7 @@ def run_demos(params: Params, root: Path, tracker=None) -> dict[str, Any]:
     # simulator / demonstrator code made them.
     fingerprint = params_hash({"demos": d.model_dump(mode="json"),
                                "sim": params.sim.model_dump(mode="json"),
-                               "code": code_fingerprint()})
+                               "code": demo_code_fingerprint()})
     writer = EpisodeStoreWriter(root / d.output, fps=params.sim.control_freq,
                                 robot_type=store_robot_type(params), fingerprint=fingerprint)
     t0 = time.perf_counter()
