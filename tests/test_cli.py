@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tests.data.test_store import make_episode, write
+from tests.data.episodes import make_episode, write
 from vivla.cli import main
 
 VIVLA = str(Path(sys.executable).parent / "vivla")

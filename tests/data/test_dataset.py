@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from tests.data.test_store import AGENT, make_episode, write
+from tests.data.episodes import AGENT, make_episode, write
 from vivla.data.dataset import FrameWindowDataset
 
 

@@ -5,24 +5,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from tests.data.episodes import AGENT, WRIST, make_episode, write
 from vivla.data import schema
-from vivla.data.episode import Episode
 from vivla.data.store import EpisodeStore, EpisodeStoreWriter, StoreError
-
-AGENT = "observation.images.agentview"
-WRIST = "observation.images.wrist"
-
-
-def make_episode(rng, length, task, **meta):
-    return Episode(
-        task=task,
-        frames={AGENT: rng.integers(0, 256, (length, 12, 16, 3), dtype=np.uint8),
-                WRIST: rng.integers(0, 256, (length, 12, 16, 3), dtype=np.uint8)},
-        state=rng.normal(size=(length, 8)).astype(np.float32),
-        action=rng.uniform(-1, 1, size=(length, 7)).astype(np.float32),
-        extra={"latent_codes": rng.integers(0, 16, (length, 4))},
-        **meta,
-    )
 
 
 @pytest.fixture
@@ -35,13 +20,6 @@ def episodes():
                      suite="libero_object", suite_task_index=4, split="unseen", seed=12),
         make_episode(rng, 7, "pick up the soup", success=True, suite="libero_object"),
     ]
-
-
-def write(root, episodes, **kw):
-    w = EpisodeStoreWriter(root, fps=20, robot_type="Panda", **kw)
-    for i, ep in enumerate(episodes):
-        w.add(ep, f"ep-{i:03d}")
-    return w.finalize()
 
 
 def test_round_trip_every_field(tmp_path, episodes):

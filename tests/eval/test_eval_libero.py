@@ -196,7 +196,7 @@ def test_a_hung_worker_is_killed_and_its_trial_fails():
 
 def _tiny_vivla_folder(folder):
     """A randomly initialised ViVLA of the tests' small shapes, saved as a model folder."""
-    from tests.policy.conftest import policy_params
+    from tests.policy.project import policy_params
     from vivla.models.vivla.building import build_policy
     from vivla.models.vivla.vocabulary import build_tiny_tokenizer
     from vivla.policy.train import policy_config

@@ -278,7 +278,7 @@ def test_missing_video_is_named_before_the_robot_moves(tmp_path):
 
 
 def test_expert_video_from_a_store_by_embodiment(tmp_path):
-    from tests.latent.conftest import square_episode
+    from tests.latent.squares import square_episode
     from vivla.data.store import EpisodeStoreWriter
     from vivla.eval.real.config import RealTaskParams
     from vivla.eval.real.session import load_video

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from tests.policy.conftest import policy_params
+from tests.policy.project import policy_params
 from vivla.policy.data import random_shift
 from vivla.policy.train import dataset, policy_config
 

@@ -5,7 +5,7 @@ import logging
 import numpy as np
 import pytest
 
-from tests.models.vivla.conftest import make_policy, make_sample
+from tests.models.vivla.tiny_policy import make_policy, make_sample
 from vivla.policy.evaluate import action_metrics, condition_samples, other_indices
 
 
@@ -61,7 +61,7 @@ def test_condition_samples_replace_exactly_one_input():
 def test_policy_eval_says_when_the_model_did_not_learn(policy_project, tmp_path, caplog):
     import shutil
 
-    from tests.policy.conftest import policy_params
+    from tests.policy.project import policy_params
     from vivla.policy.evaluate import run_policy_eval
     from vivla.policy.train import run_posttrain, run_pretrain
 

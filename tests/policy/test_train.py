@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from tests.policy.conftest import policy_params
+from tests.policy.project import policy_params
 from vivla.policy.train import LORA_DIR, MERGED_DIR, run_posttrain, run_pretrain
 
 
@@ -194,7 +194,7 @@ def test_learning_rate_warms_up_then_decays_to_its_floor():
 
 
 def test_action_decoder_has_its_own_learning_rate():
-    from tests.models.vivla.conftest import make_policy
+    from tests.models.vivla.tiny_policy import make_policy
     from vivla.config import PolicyTrainParams
     from vivla.policy.train import parameter_groups
 
@@ -207,7 +207,7 @@ def test_action_decoder_has_its_own_learning_rate():
 
 
 def test_policy_executes_part_of_each_chunk_with_a_binary_gripper():
-    from tests.models.vivla.conftest import make_policy
+    from tests.models.vivla.tiny_policy import make_policy
     from vivla.policy.inference import ViVLAPolicy
 
     model, tok, _ = make_policy(action_chunk=4)
@@ -221,7 +221,7 @@ def test_policy_executes_part_of_each_chunk_with_a_binary_gripper():
 
 
 def test_a_wrist_view_policy_reads_both_cameras():
-    from tests.models.vivla.conftest import make_policy
+    from tests.models.vivla.tiny_policy import make_policy
     from vivla.policy.inference import ViVLAPolicy
 
     model, tok, _ = make_policy(wrist_view=True, action_decoder_context="act_and_observation")

@@ -2,7 +2,7 @@
 
 import json
 
-from tests.data.io.conftest import FRONT, SIDE
+from tests.data.io.source_files import FRONT, SIDE
 from vivla.cli import main
 from vivla.data import schema
 from vivla.data.store import EpisodeStore

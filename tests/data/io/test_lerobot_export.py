@@ -6,7 +6,7 @@ import pyarrow.parquet as pq
 import pytest
 
 import vivla.data.io.lerobot_export as mod
-from tests.data.io.conftest import FRONT, LR_FPS, SIDE
+from tests.data.io.source_files import FRONT, LR_FPS, SIDE
 from vivla.data import schema
 from vivla.data.io import InputError
 from vivla.data.io.lerobot_export import export_lerobot

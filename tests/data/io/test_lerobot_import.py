@@ -6,7 +6,14 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from tests.data.io.conftest import FRONT, LR_FPS, LR_TASKS, SIDE, lerobot_episodes, write_lerobot
+from tests.data.io.source_files import (
+    FRONT,
+    LR_FPS,
+    LR_TASKS,
+    SIDE,
+    lerobot_episodes,
+    write_lerobot,
+)
 from vivla.data import schema
 from vivla.data.io import InputError
 from vivla.data.io.lerobot_import import import_lerobot, parse_camera_mapping

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 import vivla.data.io.libero_hdf5 as mod
-from tests.data.io.conftest import LIBERO_TASK, libero_demo, write_libero
+from tests.data.io.source_files import LIBERO_TASK, libero_demo, write_libero
 from vivla.data import schema
 from vivla.data.io import InputError
 from vivla.data.io.libero_hdf5 import import_libero_hdf5, quat_to_axis_angle

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from tests.models.vivla.conftest import make_policy, make_sample
+from tests.models.vivla.tiny_policy import make_policy, make_sample
 from vivla.models.vivla import ViVLAConfig, ViVLAForActionPrediction, collate
 
 

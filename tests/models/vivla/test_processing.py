@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from tests.models.vivla.conftest import make_sample
+from tests.models.vivla.tiny_policy import make_sample
 from vivla.models.vivla.processing_vivla import IGNORE, PolicySample
 
 
@@ -61,7 +61,7 @@ def test_token_layout_of_each_kind(tiny_policy, kind):
 
 
 def test_autoregressive_layout_feeds_ground_truth_codes():
-    from tests.models.vivla.conftest import make_policy
+    from tests.models.vivla.tiny_policy import make_policy
 
     model, _, builder = make_policy(decoding="autoregressive")
     s = make_sample(model.config, "full")
@@ -91,7 +91,7 @@ def test_positions_match_qwen_rope_index_without_masking(tiny_policy):
 
 
 def test_masking_drops_the_drawn_fraction_and_keeps_positions():
-    from tests.models.vivla.conftest import make_policy
+    from tests.models.vivla.tiny_policy import make_policy
 
     model, _, builder = make_policy(video_frames=8, max_video_groups=4, temporal_mask_max=0.5,
                                     spatial_mask_max=0.5)
@@ -166,7 +166,7 @@ def test_wrong_video_length_is_an_error(tiny_policy):
 
 
 def test_the_wrist_view_is_a_second_observation_image():
-    from tests.models.vivla.conftest import make_policy
+    from tests.models.vivla.tiny_policy import make_policy
 
     model, _, builder = make_policy(wrist_view=True, action_decoder_context="act_and_observation")
     c = model.config
