@@ -162,7 +162,7 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     no_video: 0.1             # path needs the steps) / without the expert video
     localisation: 0.05        # where in the video is the agent's frame? (paper: 0.1)
   pretrain:
-    steps: 5000
+    steps: 3500
     batch_size: 16            # samples per optimizer step, over all processes
     micro_batch_size: null    # per forward; null = a process's whole share (accumulation off)
     lr: 1.0e-4                # the backbone (README: why not 1e-3)

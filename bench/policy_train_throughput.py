@@ -31,6 +31,9 @@ from vivla.policy.train import PolicyTrainer, dataset, label_info, policy_config
 
 def measure(params, root: Path, steps: int, workers: int, cache: int | None,
             precision: str) -> dict[str, float]:
+    from accelerate.state import AcceleratorState
+
+    AcceleratorState._reset_state(True)   # one process measures several precisions
     p = params.policy
     train = p.pretrain.model_copy(update={"steps": steps, "data_workers": workers,
                                           "mixed_precision": precision})
