@@ -6,64 +6,69 @@ from typing import Any
 
 from transformers import PretrainedConfig
 
+from vivla.config import LatModelParams
+
+# The defaults are written once, in the params model (the tiny scale).
+_DEFAULTS = LatModelParams()
+
 DISCRIMINATORS = ("none", "local", "local_global")
 
 
 class LatentActionConfig(PretrainedConfig):
     r"""Configuration of [`LatentActionTokenizer`].
 
-    The defaults are the tiny scale (64 px frames, a small random DINOv2); the
-    paper's values are in brackets.
+    The defaults are `vivla.config.LatModelParams`'s (the tiny scale: 64 px frames, a
+    small random DINOv2); the paper's values are in brackets.
 
     Args:
-        image_size (`int`, 64): square frame size in pixels [224].
+        image_size (`int`): square frame size in pixels [224].
         dinov2 (`dict`): kwargs of a `Dinov2Config` for the frame encoder
             (hidden_size, num_hidden_layers, num_attention_heads, mlp_ratio,
             patch_size) [ViT-B/14: 768, 12, 12, 4, 14]. Ignored when
             `dinov2_path` is set.
         dinov2_path (`str`, *optional*): folder of pretrained DINOv2 weights
             (`Dinov2Model.from_pretrained`); never downloaded.
-        freeze_dinov2 (`bool`, False): keep the DINOv2 weights fixed [True].
-        hidden_size (`int`, 128): width of the spatial-temporal transformer [768].
-        num_layers (`int`, 2): spatial-temporal blocks L [12].
-        num_heads (`int`, 4): attention heads of every transformer here [12].
-        mlp_ratio (`float`, 4.0): MLP width / hidden size.
-        num_latent_tokens (`int`, 4): latent action tokens l_z per frame pair.
-        codebook_size (`int`, 16): codebook entries K [16].
-        code_dim (`int`, 32): dimension c_z of a code.
-        commitment_cost (`float`, 0.25): beta of the VQ-VAE commitment loss.
-        dead_code_threshold (`float`, 0.03): a code whose usage (moving average
+        freeze_dinov2 (`bool`): keep the DINOv2 weights fixed [True].
+        hidden_size (`int`): width of the spatial-temporal transformer [768].
+        num_layers (`int`): spatial-temporal blocks L [12].
+        num_heads (`int`): attention heads of every transformer here [12].
+        mlp_ratio (`float`): MLP width / hidden size.
+        num_latent_tokens (`int`): latent action tokens l_z per frame pair.
+        codebook_size (`int`): codebook entries K [16].
+        code_dim (`int`): dimension c_z of a code.
+        commitment_cost (`float`): beta of the VQ-VAE commitment loss.
+        dead_code_threshold (`float`): a code whose usage (moving average
             share of assignments) falls below `threshold / K` is restarted from
             a recent encoder output.
-        usage_decay (`float`, 0.99): decay of the usage moving average.
-        decoder_hidden_size (`int`, 128), decoder_layers (`int`, 2): spatial
+        usage_decay (`float`): decay of the usage moving average.
+        decoder_hidden_size (`int`), decoder_layers (`int`): spatial
             transformer that reconstructs I_{t+H} [768, 12].
-        decoder_patch_size (`int`, 8): pixel patch size of decoder and discriminator.
-        decoder_code_to_patches (`bool`, False): besides the l_z code tokens the decoder
+        decoder_patch_size (`int`): pixel patch size of decoder and discriminator.
+        decoder_code_to_patches (`bool`): besides the l_z code tokens the decoder
             attends to [the paper's design], add a projection of the whole latent action
             to every patch token, so a code changes every patch from the first step.
-        discriminator (`str`, "local_global"): "none", "local" (patch logits) or
+        discriminator (`str`): "none", "local" (patch logits) or
             "local_global" (patch logits + conv/global-pool logit).
-        discriminator_hidden_size (`int`, 96), discriminator_layers (`int`, 2) [768, 12].
-        cycle (`bool`, True): action-centric cycle consistency on; off with
+        discriminator_hidden_size (`int`), discriminator_layers (`int`) [768, 12].
+        cycle (`bool`): action-centric cycle consistency on; off with
             `discriminator="none"` is the Genie-style baseline.
-        cycle_temperature (`float`, 1.0): tau of the cycle cross-entropy.
-        cycle_through_decoder (`bool`, True): the cycle loss trains the decoder too (it
+        cycle_temperature (`float`): tau of the cycle cross-entropy.
+        cycle_through_decoder (`bool`): the cycle loss trains the decoder too (it
             renders z_s so that the encoder recovers it) [True]; False detaches the generated
             frame, so the decoder cannot write the code into the pixels as a hidden pattern
             (leakage the discriminator is there to stop, and a tiny one cannot).
-        cycle_codebook_grad (`bool`, True): the cycle cross-entropy moves the codebook too;
+        cycle_codebook_grad (`bool`): the cycle cross-entropy moves the codebook too;
             False keeps the codes fixed there (spreading the codebook lowers that loss
             without the encoder learning anything).
-        buffer_batches (`int`, 4): previous batches of latent actions kept in the
+        buffer_batches (`int`): previous batches of latent actions kept in the
             buffer B [4]; 0 uses the current batch only (the ablation).
         recon_weight, vq_weight, cycle_weight, gan_weight (`float`): loss weights.
-        motion_weight (`float`, 0.0): extra reconstruction weight of a pixel that
+        motion_weight (`float`): extra reconstruction weight of a pixel that
             changes between I_t and I_{t+H}: w = 1 + motion_weight * min(|I_{t+H} -
             I_t| / motion_threshold, 1), the loss a w-weighted mean. 0 is the plain
             MSE [0]; at 64 px the arm is ~10% of the pixels and a decoder copying I_t
             wins most of the plain MSE without reading the codes.
-        motion_threshold (`float`, 0.05): mean-over-channels change (frames in
+        motion_threshold (`float`): mean-over-channels change (frames in
             [0, 1]) at which a pixel counts as fully moving.
     """
 
@@ -71,38 +76,38 @@ class LatentActionConfig(PretrainedConfig):
 
     def __init__(
         self,
-        image_size: int = 64,
+        image_size: int = _DEFAULTS.image_size,
         dinov2: dict[str, Any] | None = None,
         dinov2_path: str | None = None,
-        freeze_dinov2: bool = False,
-        hidden_size: int = 128,
-        num_layers: int = 2,
-        num_heads: int = 4,
-        mlp_ratio: float = 4.0,
-        num_latent_tokens: int = 4,
-        codebook_size: int = 16,
-        code_dim: int = 32,
-        commitment_cost: float = 0.25,
-        dead_code_threshold: float = 0.03,
-        usage_decay: float = 0.99,
-        decoder_hidden_size: int = 128,
-        decoder_layers: int = 2,
-        decoder_patch_size: int = 8,
-        decoder_code_to_patches: bool = False,
-        discriminator: str = "local_global",
-        discriminator_hidden_size: int = 96,
-        discriminator_layers: int = 2,
-        cycle: bool = True,
-        cycle_temperature: float = 1.0,
-        cycle_through_decoder: bool = True,
-        cycle_codebook_grad: bool = True,
-        buffer_batches: int = 4,
-        recon_weight: float = 1.0,
-        vq_weight: float = 1.0,
-        cycle_weight: float = 0.5,
-        gan_weight: float = 0.05,
-        motion_weight: float = 0.0,
-        motion_threshold: float = 0.05,
+        freeze_dinov2: bool = _DEFAULTS.freeze_dinov2,
+        hidden_size: int = _DEFAULTS.hidden_size,
+        num_layers: int = _DEFAULTS.num_layers,
+        num_heads: int = _DEFAULTS.num_heads,
+        mlp_ratio: float = _DEFAULTS.mlp_ratio,
+        num_latent_tokens: int = _DEFAULTS.num_latent_tokens,
+        codebook_size: int = _DEFAULTS.codebook_size,
+        code_dim: int = _DEFAULTS.code_dim,
+        commitment_cost: float = _DEFAULTS.commitment_cost,
+        dead_code_threshold: float = _DEFAULTS.dead_code_threshold,
+        usage_decay: float = _DEFAULTS.usage_decay,
+        decoder_hidden_size: int = _DEFAULTS.decoder_hidden_size,
+        decoder_layers: int = _DEFAULTS.decoder_layers,
+        decoder_patch_size: int = _DEFAULTS.decoder_patch_size,
+        decoder_code_to_patches: bool = _DEFAULTS.decoder_code_to_patches,
+        discriminator: str = _DEFAULTS.discriminator,
+        discriminator_hidden_size: int = _DEFAULTS.discriminator_hidden_size,
+        discriminator_layers: int = _DEFAULTS.discriminator_layers,
+        cycle: bool = _DEFAULTS.cycle,
+        cycle_temperature: float = _DEFAULTS.cycle_temperature,
+        cycle_through_decoder: bool = _DEFAULTS.cycle_through_decoder,
+        cycle_codebook_grad: bool = _DEFAULTS.cycle_codebook_grad,
+        buffer_batches: int = _DEFAULTS.buffer_batches,
+        recon_weight: float = _DEFAULTS.recon_weight,
+        vq_weight: float = _DEFAULTS.vq_weight,
+        cycle_weight: float = _DEFAULTS.cycle_weight,
+        gan_weight: float = _DEFAULTS.gan_weight,
+        motion_weight: float = _DEFAULTS.motion_weight,
+        motion_threshold: float = _DEFAULTS.motion_threshold,
         **kwargs,
     ):
         if discriminator not in DISCRIMINATORS:
@@ -116,8 +121,7 @@ class LatentActionConfig(PretrainedConfig):
         if buffer_batches < 0:
             raise ValueError(f"buffer_batches must be >= 0, got {buffer_batches}")
         self.image_size = image_size
-        self.dinov2 = dict(dinov2 or {"hidden_size": 64, "num_hidden_layers": 2,
-                                      "num_attention_heads": 4, "mlp_ratio": 2, "patch_size": 8})
+        self.dinov2 = dict(dinov2 or _DEFAULTS.dinov2.model_dump())
         self.dinov2_path = dinov2_path
         self.freeze_dinov2 = freeze_dinov2
         self.hidden_size = hidden_size

@@ -6,6 +6,12 @@ from typing import Any
 
 from transformers import PretrainedConfig
 
+from vivla.config import LatModelParams, PolicyModelParams
+
+# The defaults are written once, in the params models (the tiny scale).
+_DEFAULTS = PolicyModelParams()
+_LAT_DEFAULTS = LatModelParams()   # the code book comes from the latent action tokenizer
+
 DECODING_MODES = ("parallel", "autoregressive")
 DECODER_CONTEXTS = ("act", "act_and_observation")
 
@@ -29,38 +35,41 @@ TINY_BACKBONE: dict[str, Any] = {
 
 
 class ViVLAConfig(PretrainedConfig):
-    r"""Configuration of [`ViVLAForActionPrediction`]; tiny defaults, the paper's values in brackets.
+    r"""Configuration of [`ViVLAForActionPrediction`]; the paper's values in brackets.
+
+    The defaults are `vivla.config.PolicyModelParams`'s (the tiny scale; the code book's
+    size and tokens, `LatModelParams`').
 
     Args:
         backbone (`dict`): kwargs of a `Qwen2_5_VLConfig` (text_config, vision_config,
             special token ids). Filled from the pretrained model when one is loaded.
-        codebook_size (`int`, 16): latent action codes K of the tokenizer [16].
-        num_latent_tokens (`int`, 4): tokens l_z of one latent action (the tokenizer's).
-        max_parallel_tokens (`int`, 64): MAX_N, the largest block one START_*_n opens.
-        max_video_groups (`int`, 16): temporal groups a video may have (localisation targets).
-        video_frames (`int`, 16): frames sampled uniformly from an expert video (even).
-        image_size (`int`, 112): square size of video frames and observations (multiple of 28).
-        video_latents (`int`, 8): expert latent actions predicted (fine-grained reasoning),
+        codebook_size (`int`): latent action codes K of the tokenizer [16].
+        num_latent_tokens (`int`): tokens l_z of one latent action (the tokenizer's).
+        max_parallel_tokens (`int`): MAX_N, the largest block one START_*_n opens.
+        max_video_groups (`int`): temporal groups a video may have (localisation targets).
+        video_frames (`int`): frames sampled uniformly from an expert video (even).
+        image_size (`int`): square size of video frames and observations (multiple of 28).
+        video_latents (`int`): expert latent actions predicted (fine-grained reasoning),
             evenly spaced over the video [the paper: floor(T / H), one every H frames].
-        agent_latents (`int`, 1): the agent's next latent actions z_{o,t}, z_{o,t+H}, ...
-        num_action_queries (`int`, 4): ACT query tokens pooled by the action decoder.
-        action_chunk (`int`, 8): robot actions predicted per step; action_dim (`int`, 7).
-        action_decoder_hidden (`int`, 128), action_decoder_heads (`int`, 4): the
+        agent_latents (`int`): the agent's next latent actions z_{o,t}, z_{o,t+H}, ...
+        num_action_queries (`int`): ACT query tokens pooled by the action decoder.
+        action_chunk (`int`): robot actions predicted per step; action_dim (`int`, 7).
+        action_decoder_hidden (`int`), action_decoder_heads (`int`): the
             attention-pooling decoder.
-        action_decoder_context (`str`, "act"): what the action decoder pools: the ACT hidden
+        action_decoder_context (`str`): what the action decoder pools: the ACT hidden
             states only ["act", the paper], or those and the final hidden states of the agent
             observation's visual tokens ("act_and_observation"; a small random backbone's
             ACT states barely vary with the input, see README "cpu scale").
-        state_dim (`int`, 0): size of the proprioceptive state given to the action decoder
+        state_dim (`int`): size of the proprioceptive state given to the action decoder
             as one more pooled token (0: none [the paper]; LIBERO's is 8).
-        wrist_view (`bool`, False): the agent observation is two images, the static camera's
+        wrist_view (`bool`): the agent observation is two images, the static camera's
             and then the wrist camera's [False: the static camera only; the paper's
             limitations name a wrist camera as the direct remedy for imprecise grasps].
         action_mean, action_std (`list[float]`): normalisation of actions (from the data);
             state_mean, state_std: the same for the state.
-        decoding (`str`, "parallel"): "parallel" (query tokens, one forward per block) or
+        decoding (`str`): "parallel" (query tokens, one forward per block) or
             "autoregressive" (teacher forcing in training, token by token at inference).
-        temporal_mask_max, spatial_mask_max (`float`, 0.5): masking ratios are drawn
+        temporal_mask_max, spatial_mask_max (`float`): masking ratios are drawn
             from [0, max] per training sample [0.5, 0.5]; off at inference.
         code_loss_weight, structure_loss_weight, action_loss_weight (`float`): loss weights.
         token_ids (`dict`): ids of the special tokens, set by `vivla.models.vivla.vocabulary`.
@@ -68,19 +77,38 @@ class ViVLAConfig(PretrainedConfig):
 
     model_type = "vivla"
 
-    def __init__(self, backbone: dict[str, Any] | None = None, codebook_size: int = 16,
-                 num_latent_tokens: int = 4, max_parallel_tokens: int = 64,
-                 max_video_groups: int = 16, video_frames: int = 16, image_size: int = 112,
-                 video_latents: int = 8, agent_latents: int = 1, num_action_queries: int = 4,
-                 action_chunk: int = 8, action_dim: int = 7, action_decoder_hidden: int = 128,
-                 action_decoder_heads: int = 4, action_decoder_context: str = "act",
-                 state_dim: int = 0, wrist_view: bool = False, action_mean: list[float] | None = None,
-                 action_std: list[float] | None = None, state_mean: list[float] | None = None,
-                 state_std: list[float] | None = None, decoding: str = "parallel",
-                 temporal_mask_max: float = 0.5, spatial_mask_max: float = 0.5,
-                 code_loss_weight: float = 1.0, structure_loss_weight: float = 1.0,
-                 action_loss_weight: float = 1.0, token_ids: dict[str, Any] | None = None,
-                 **kwargs: Any):
+    def __init__(
+        self,
+        backbone: dict[str, Any] | None = None,
+        codebook_size: int = _LAT_DEFAULTS.codebook_size,
+        num_latent_tokens: int = _LAT_DEFAULTS.num_latent_tokens,
+        max_parallel_tokens: int = _DEFAULTS.max_parallel_tokens,
+        max_video_groups: int = _DEFAULTS.max_video_groups,
+        video_frames: int = _DEFAULTS.video_frames,
+        image_size: int = _DEFAULTS.image_size,
+        video_latents: int = _DEFAULTS.video_latents,
+        agent_latents: int = _DEFAULTS.agent_latents,
+        num_action_queries: int = _DEFAULTS.num_action_queries,
+        action_chunk: int = _DEFAULTS.action_chunk,
+        action_dim: int = 7,
+        action_decoder_hidden: int = _DEFAULTS.action_decoder_hidden,
+        action_decoder_heads: int = _DEFAULTS.action_decoder_heads,
+        action_decoder_context: str = _DEFAULTS.action_decoder_context,
+        state_dim: int = _DEFAULTS.state_dim,
+        wrist_view: bool = _DEFAULTS.wrist_view,
+        action_mean: list[float] | None = None,
+        action_std: list[float] | None = None,
+        state_mean: list[float] | None = None,
+        state_std: list[float] | None = None,
+        decoding: str = _DEFAULTS.decoding,
+        temporal_mask_max: float = _DEFAULTS.temporal_mask_max,
+        spatial_mask_max: float = _DEFAULTS.spatial_mask_max,
+        code_loss_weight: float = _DEFAULTS.code_loss_weight,
+        structure_loss_weight: float = _DEFAULTS.structure_loss_weight,
+        action_loss_weight: float = _DEFAULTS.action_loss_weight,
+        token_ids: dict[str, Any] | None = None,
+        **kwargs: Any,
+    ):
         if decoding not in DECODING_MODES:
             raise ValueError(f"decoding must be one of {DECODING_MODES}, got {decoding!r}")
         if action_decoder_context not in DECODER_CONTEXTS:
