@@ -30,7 +30,7 @@ import pyarrow.parquet as pq
 from PIL import Image
 
 from vivla.atomic import atomic_directory, write_bytes_atomic, write_json_atomic, write_text_atomic
-from vivla.data import schema
+from vivla.data import lerobot_meta, schema
 from vivla.data.episode import Episode
 
 log = logging.getLogger(__name__)
@@ -363,49 +363,17 @@ class EpisodeStore:
 
     # -- validation ------------------------------------------------------------------------
     def _read_info(self) -> dict[str, Any]:
-        path = self.root / schema.INFO_PATH
-        if not path.exists():
-            raise StoreError(f"{path}: missing (not an episode store)")
-        try:
-            info = json.loads(path.read_text())
-        except json.JSONDecodeError as err:
-            raise StoreError(f"{path}: not valid JSON ({err})") from None
-        for key in _INFO_REQUIRED:
-            if key not in info:
-                raise StoreError(f"{path}: field '{key}' is missing")
-        if info["codebase_version"] != schema.CODEBASE_VERSION:
-            raise StoreError(f"{path}: field 'codebase_version' is {info['codebase_version']!r}, "
-                             f"expected {schema.CODEBASE_VERSION!r}")
-        if not isinstance(info["fps"], (int, float)) or info["fps"] <= 0:
-            raise StoreError(f"{path}: field 'fps' must be a positive number, got {info['fps']!r}")
-        feats = info["features"]
-        if not isinstance(feats, dict):
-            raise StoreError(f"{path}: field 'features' must be a mapping")
-        for name, f in feats.items():
-            if not isinstance(f, dict) or "dtype" not in f or "shape" not in f:
-                raise StoreError(f"{path}: field 'features.{name}' needs 'dtype' and 'shape'")
+        info = lerobot_meta.read_info(self.root, StoreError, _INFO_REQUIRED, "an episode store")
+        for name, f in info["features"].items():
             try:
                 schema.feature_arrow_type(f)
             except (KeyError, ValueError) as err:
-                raise StoreError(f"{path}: field 'features.{name}': {err}") from None
+                raise StoreError(f"{self.root / schema.INFO_PATH}: field 'features.{name}': "
+                                 f"{err}") from None
         return info
 
     def _read_tasks(self) -> list[str]:
-        path = self.root / schema.TASKS_PATH
-        try:
-            df = pd.read_parquet(path)
-        except FileNotFoundError:
-            raise StoreError(f"{path}: missing") from None
-        except Exception as err:  # pyarrow raises several types for corrupt files
-            raise StoreError(f"{path}: unreadable parquet ({err})") from None
-        if "task_index" not in df.columns:
-            raise StoreError(f"{path}: field 'task_index' is missing")
-        tasks = [""] * len(df)
-        for task, idx in zip(df.index, df["task_index"], strict=True):
-            if not 0 <= int(idx) < len(df):
-                raise StoreError(f"{path}: field 'task_index' has {idx} out of range 0..{len(df)-1}")
-            tasks[int(idx)] = str(task)
-        return tasks
+        return lerobot_meta.read_tasks(self.root, StoreError)
 
     def _read_episodes(self) -> list[dict[str, Any]]:
         files = sorted((self.root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
@@ -414,10 +382,7 @@ class EpisodeStore:
         want = {**schema.EPISODE_COLUMNS, **schema.VIVLA_EPISODE_COLUMNS}
         rows: list[dict[str, Any]] = []
         for path in files:
-            try:
-                table = pq.read_table(path)
-            except Exception as err:
-                raise StoreError(f"{path}: unreadable parquet ({err})") from None
+            table = lerobot_meta.read_parquet(path, StoreError)
             for name, typ in want.items():
                 if name not in table.column_names:
                     raise StoreError(f"{path}: field '{name}' is missing")
@@ -452,28 +417,12 @@ class EpisodeStore:
         return self.root / self.info["data_path"].format(chunk_index=chunk, file_index=file)
 
     def _check_data_files(self) -> None:
-        rows_per_file: dict[tuple[int, int], int] = {}
+        rows_per_file: dict[Path, int] = {}
         for ep in self.episodes:
-            k = (ep["data/chunk_index"], ep["data/file_index"])
-            rows_per_file[k] = rows_per_file.get(k, 0) + ep["length"]
+            path = self.data_file(ep["data/chunk_index"], ep["data/file_index"])
+            rows_per_file[path] = rows_per_file.get(path, 0) + ep["length"]
         expected = {name: schema.feature_arrow_type(f) for name, f in self.features.items()}
-        for (chunk, file), nrows in rows_per_file.items():
-            path = self.data_file(chunk, file)
-            if not path.exists():
-                raise StoreError(f"{path}: missing (referenced by meta/episodes)")
-            try:
-                meta = pq.read_metadata(path)
-            except Exception as err:
-                raise StoreError(f"{path}: unreadable parquet ({err})") from None
-            arrow_schema = meta.schema.to_arrow_schema()
-            for name, typ in expected.items():
-                if name not in arrow_schema.names:
-                    raise StoreError(f"{path}: field '{name}' is missing")
-                got = arrow_schema.field(name).type
-                if got != typ:
-                    raise StoreError(f"{path}: field '{name}' has type {got}, expected {typ}")
-            if meta.num_rows != nrows:
-                raise StoreError(f"{path}: holds {meta.num_rows} rows, meta/episodes says {nrows}")
+        lerobot_meta.check_data_files(rows_per_file, expected, StoreError, exact_rows=True)
 
     # -- access -----------------------------------------------------------------------------
     def __len__(self) -> int:

@@ -106,7 +106,7 @@ def export_lerobot(store: str | Path | EpisodeStore, out: str | Path, *,
                          f"problem(s); `vivla data verify {st.root}` lists them): "
                          + "; ".join(report["problems"][:3]))
     if st.info["data_path"] != schema.DATA_PATH:
-        raise ValueError(f"{st.root / schema.INFO_PATH}: key 'data_path' is "
+        raise ValueError(f"{st.root / schema.INFO_PATH}: field 'data_path' is "
                          f"{st.info['data_path']!r}, expected {schema.DATA_PATH!r}")
     with atomic_directory(out) as tmp:
         files = sorted({(e["data/chunk_index"], e["data/file_index"]) for e in st.episodes})

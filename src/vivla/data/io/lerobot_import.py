@@ -22,20 +22,17 @@ from __future__ import annotations
 
 import functools
 import io
-import json
 import logging
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 from PIL import Image
 
-from vivla.data import schema
+from vivla.data import lerobot_meta, schema
 from vivla.data.episode import Episode
 from vivla.data.io.common import InputError, check_output, input_fingerprint, write_episodes
 from vivla.data.store import EpisodeStore
@@ -84,52 +81,17 @@ class LeRobotFolder:
 
     # -- metadata ---------------------------------------------------------------------------
     def _read_info(self) -> dict[str, Any]:
-        path = self.info_path
-        if not path.exists():
-            raise InputError(f"{path}: missing (not a LeRobot v3.0 dataset)")
-        try:
-            info = json.loads(path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as err:
-            raise InputError(f"{path}: not valid JSON ({err})") from None
-        for key in ("codebase_version", "fps", "features", "data_path"):
-            if key not in info:
-                raise InputError(f"{path}: key '{key}' is missing")
-        if info["codebase_version"] != schema.CODEBASE_VERSION:
-            raise InputError(f"{path}: key 'codebase_version' is {info['codebase_version']!r}; "
-                             f"only {schema.CODEBASE_VERSION!r} is supported (LeRobot converts "
-                             "older datasets with convert_dataset_v21_to_v30)")
-        if not isinstance(info["fps"], (int, float)) or info["fps"] <= 0:
-            raise InputError(f"{path}: key 'fps' must be a positive number, got {info['fps']!r}")
-        feats = info["features"]
-        if not isinstance(feats, dict):
-            raise InputError(f"{path}: key 'features' must be a mapping")
-        for name, f in feats.items():
-            if not isinstance(f, dict) or "dtype" not in f or "shape" not in f:
-                raise InputError(f"{path}: key 'features.{name}' needs 'dtype' and 'shape'")
-        if any(f["dtype"] == "video" for f in feats.values()) and not info.get("video_path"):
-            raise InputError(f"{path}: key 'video_path' is missing but video features exist")
+        info = lerobot_meta.read_info(self.root, InputError)
+        if any(f["dtype"] == "video" for f in info["features"].values()) and not info.get("video_path"):
+            raise InputError(f"{self.info_path}: field 'video_path' is missing but video "
+                             "features exist")
         return info
 
     def _read_parquet(self, path: Path, columns: list[str] | None = None) -> pa.Table:
-        try:
-            return pq.read_table(path, columns=columns)
-        except FileNotFoundError:
-            raise InputError(f"{path}: missing") from None
-        except Exception as err:  # pyarrow raises several types for corrupt files
-            raise InputError(f"{path}: unreadable parquet ({err})") from None
+        return lerobot_meta.read_parquet(path, InputError, columns)
 
     def _read_tasks(self) -> list[str]:
-        path = self.root / schema.TASKS_PATH
-        df = self._read_parquet(path).to_pandas()
-        if "task_index" not in df.columns:
-            raise InputError(f"{path}: key 'task_index' is missing")
-        names = df["task"] if "task" in df.columns else pd.Series(df.index, index=df.index)
-        tasks = [""] * len(df)
-        for task, idx in zip(names, df["task_index"], strict=True):
-            if not 0 <= int(idx) < len(df):
-                raise InputError(f"{path}: key 'task_index' has {idx} out of range 0..{len(df) - 1}")
-            tasks[int(idx)] = str(task)
-        return tasks
+        return lerobot_meta.read_tasks(self.root, InputError)
 
     def _read_episodes(self) -> list[dict[str, Any]]:
         files = sorted((self.root / "meta" / "episodes").glob("*/*.parquet"))
@@ -141,27 +103,27 @@ class LeRobotFolder:
             table = table.select([c for c in table.column_names if not c.startswith("stats/")])
             for key in ("episode_index", "length", "data/chunk_index", "data/file_index"):
                 if key not in table.column_names:
-                    raise InputError(f"{path}: key '{key}' is missing")
+                    raise InputError(f"{path}: field '{key}' is missing")
             for key, f in self.features.items():
                 if f["dtype"] == "video":
                     for col in ("chunk_index", "file_index", "from_timestamp"):
                         if f"videos/{key}/{col}" not in table.column_names:
-                            raise InputError(f"{path}: key 'videos/{key}/{col}' is missing "
+                            raise InputError(f"{path}: field 'videos/{key}/{col}' is missing "
                                              f"(feature '{key}' is a video)")
             for r in table.to_pylist():
                 span = (r.get("dataset_to_index"), r.get("dataset_from_index"))
                 if None not in span and span[0] - span[1] != r["length"]:
-                    raise InputError(f"{path}: episode {r['episode_index']}: key 'length' is "
+                    raise InputError(f"{path}: episode {r['episode_index']}: field 'length' is "
                                      f"{r['length']} but dataset_to_index - dataset_from_index "
                                      f"is {span[0] - span[1]}")
                 rows.append(r)
         rows.sort(key=lambda r: r["episode_index"])
         seen = [r["episode_index"] for r in rows]
         if len(set(seen)) != len(seen):
-            raise InputError(f"{files[0]}: key 'episode_index' has duplicates")
+            raise InputError(f"{files[0]}: field 'episode_index' has duplicates")
         total = self.info.get("total_episodes")
         if total is not None and total != len(rows):
-            raise InputError(f"{self.info_path}: key 'total_episodes' is {total} but the episode "
+            raise InputError(f"{self.info_path}: field 'total_episodes' is {total} but the episode "
                              f"tables hold {len(rows)}")
         return rows
 
@@ -192,20 +154,7 @@ class LeRobotFolder:
         rows: dict[Path, int] = {}
         for ep in self.episodes:
             rows[self.data_file(ep)] = rows.get(self.data_file(ep), 0) + int(ep["length"])
-        for path, nrows in rows.items():
-            if not path.exists():
-                raise InputError(f"{path}: missing (referenced by meta/episodes)")
-            try:
-                meta = pq.read_metadata(path)
-            except Exception as err:
-                raise InputError(f"{path}: unreadable parquet ({err})") from None
-            names = meta.schema.to_arrow_schema().names
-            for name in columns:
-                if name not in names:
-                    raise InputError(f"{path}: key '{name}' is missing")
-            if meta.num_rows < nrows:
-                raise InputError(f"{path}: holds {meta.num_rows} rows but the key 'length' of "
-                                 f"its episodes in meta/episodes sums to {nrows}")
+        lerobot_meta.check_data_files(rows, dict.fromkeys(columns), InputError, exact_rows=False)
 
     # -- data -------------------------------------------------------------------------------
     def episode_rows(self, ep: Mapping[str, Any], columns: list[str]) -> pa.Table:
@@ -215,7 +164,7 @@ class LeRobotFolder:
         table = self._table_cache[1]
         rows = table.filter(pc.equal(table.column("episode_index"), ep["episode_index"]))
         if rows.num_rows != ep["length"]:
-            raise InputError(f"{path}: key 'episode_index' has {rows.num_rows} rows of episode "
+            raise InputError(f"{path}: field 'episode_index' has {rows.num_rows} rows of episode "
                              f"{ep['episode_index']}, meta/episodes says length {ep['length']}")
         order = np.argsort(rows.column("frame_index").to_numpy(), kind="stable")
         return rows.take(pa.array(order))
@@ -225,25 +174,25 @@ def _vectors(col: pa.ChunkedArray, width: int, path: Path, key: str) -> np.ndarr
     arr = col.combine_chunks()
     n = len(arr)
     if arr.null_count:
-        raise InputError(f"{path}: key '{key}' has {arr.null_count} null values")
+        raise InputError(f"{path}: field '{key}' has {arr.null_count} null values")
     if pa.types.is_list(arr.type) or pa.types.is_fixed_size_list(arr.type) or \
             pa.types.is_large_list(arr.type):
         if not pa.types.is_fixed_size_list(arr.type):
             lengths = pc.list_value_length(arr).to_numpy(zero_copy_only=False)
             if np.any(lengths != width):
-                raise InputError(f"{path}: key '{key}' has rows of length "
+                raise InputError(f"{path}: field '{key}' has rows of length "
                                  f"{sorted(set(lengths.tolist()))}, info.json says {width}")
         elif arr.type.list_size != width:
-            raise InputError(f"{path}: key '{key}' has width {arr.type.list_size}, info.json "
+            raise InputError(f"{path}: field '{key}' has width {arr.type.list_size}, info.json "
                              f"says {width}")
         values = arr.flatten()
     elif width == 1:
         values = arr
     else:
-        raise InputError(f"{path}: key '{key}' has type {arr.type}, expected a list of {width}")
+        raise InputError(f"{path}: field '{key}' has type {arr.type}, expected a list of {width}")
     if not (pa.types.is_floating(values.type) or pa.types.is_integer(values.type)
             or pa.types.is_boolean(values.type)):
-        raise InputError(f"{path}: key '{key}' has values of type {values.type}, expected numbers")
+        raise InputError(f"{path}: field '{key}' has values of type {values.type}, expected numbers")
     return values.to_numpy(zero_copy_only=False).reshape(n, width)
 
 
@@ -260,12 +209,12 @@ def _expected_hw(feature: dict[str, Any]) -> tuple[int, int] | None:
 def _decode_image(value: dict[str, Any] | None, root: Path, path: Path, key: str,
                   row: int) -> np.ndarray:
     if value is None:
-        raise InputError(f"{path}: key '{key}' row {row} is null")
+        raise InputError(f"{path}: field '{key}' row {row} is null")
     data = value.get("bytes")
     try:
         if data is None:
             if not value.get("path"):
-                raise InputError(f"{path}: key '{key}' row {row} has neither bytes nor path")
+                raise InputError(f"{path}: field '{key}' row {row} has neither bytes nor path")
             src = Path(value["path"])
             data = (src if src.is_absolute() else root / src).read_bytes()
         with Image.open(io.BytesIO(data)) as img:
@@ -274,7 +223,7 @@ def _decode_image(value: dict[str, Any] | None, root: Path, path: Path, key: str
         raise
     except Exception as err:
         why = str(err).split(" <")[0]  # Pillow appends the BytesIO's repr
-        raise InputError(f"{path}: key '{key}' row {row} is not a readable image ({why})") from None
+        raise InputError(f"{path}: field '{key}' row {row} is not a readable image ({why})") from None
 
 
 def _decode_video(path: Path, key: str, times: np.ndarray, tol: float) -> np.ndarray:
@@ -333,23 +282,23 @@ def load_episode(folder: LeRobotFolder, ep: Mapping[str, Any], cameras: dict[str
         raise InputError(f"{path}: episode {ep['episode_index']} has no frames")
     frame_index = rows.column("frame_index").to_numpy()
     if not np.array_equal(frame_index, np.arange(n)):
-        raise InputError(f"{path}: key 'frame_index' of episode {ep['episode_index']} is not "
+        raise InputError(f"{path}: field 'frame_index' of episode {ep['episode_index']} is not "
                          f"0..{n - 1}")
     ts = rows.column("timestamp").to_numpy().astype(np.float64)
     drift = np.abs((ts - ts[0]) - np.arange(n) / folder.fps)
     if np.any(drift > tolerance_s):
         bad = int(np.argmax(drift))
-        raise InputError(f"{path}: key 'timestamp' of episode {ep['episode_index']} frame {bad} "
+        raise InputError(f"{path}: field 'timestamp' of episode {ep['episode_index']} frame {bad} "
                          f"is {ts[bad]:.4f}s, not frame_index / fps ({folder.fps} fps)")
     task_idx = np.unique(rows.column("task_index").to_numpy())
     if len(task_idx) != 1 or not 0 <= int(task_idx[0]) < len(folder.tasks):
-        raise InputError(f"{path}: key 'task_index' of episode {ep['episode_index']} must be one "
+        raise InputError(f"{path}: field 'task_index' of episode {ep['episode_index']} must be one "
                          f"task of meta/tasks.parquet, got {task_idx.tolist()}")
     state = _vectors(rows.column(state_key), widths[state_key], path, state_key)
     action = _vectors(rows.column(action_key), widths[action_key], path, action_key)
     for key, arr in ((state_key, state), (action_key, action)):
         if not np.all(np.isfinite(arr)):
-            raise InputError(f"{path}: key '{key}' of episode {ep['episode_index']} holds NaN or "
+            raise InputError(f"{path}: field '{key}' of episode {ep['episode_index']} holds NaN or "
                              "infinite values")
     frames: dict[str, np.ndarray] = {}
     for src, dst in cameras.items():
@@ -357,7 +306,7 @@ def load_episode(folder: LeRobotFolder, ep: Mapping[str, Any], cameras: dict[str
         if feat["dtype"] == "image":
             col = rows.column(src).combine_chunks()
             if not pa.types.is_struct(col.type) or col.type.get_field_index("bytes") < 0:
-                raise InputError(f"{path}: key '{src}' has type {col.type}, expected an image "
+                raise InputError(f"{path}: field '{src}' has type {col.type}, expected an image "
                                  "struct {bytes, path}")
             arr = np.stack([_decode_image(v, folder.root, path, src, i)
                             for i, v in enumerate(col.to_pylist())])
@@ -368,7 +317,7 @@ def load_episode(folder: LeRobotFolder, ep: Mapping[str, Any], cameras: dict[str
                                 tolerance_s)
         hw = _expected_hw(feat)
         if hw is not None and arr.shape[1:3] != hw:
-            raise InputError(f"{where}: key '{src}' frames are {arr.shape[1]}x{arr.shape[2]}, "
+            raise InputError(f"{where}: field '{src}' frames are {arr.shape[1]}x{arr.shape[2]}, "
                              f"info.json says {hw[0]}x{hw[1]}")
         frames[_store_camera_key(dst)] = arr
     extra = {k: _vectors(rows.column(k), widths[k], path, k) for k in extra_keys}
@@ -396,7 +345,7 @@ def resolve_cameras(folder: LeRobotFolder, cameras: Mapping[str, str] | None) ->
     targets: dict[str, str] = {}
     for src, dst in cameras.items():
         if src not in folder.features or src not in visual:
-            raise InputError(f"{folder.info_path}: camera mapping '{src}={dst}': key '{src}' is "
+            raise InputError(f"{folder.info_path}: camera mapping '{src}={dst}': field '{src}' is "
                              f"not an image/video feature of the dataset; those are: "
                              f"{', '.join(visual) or 'none'}")
         key = _store_camera_key(dst)
@@ -409,7 +358,7 @@ def resolve_cameras(folder: LeRobotFolder, cameras: Mapping[str, str] | None) ->
         targets[key] = src
         shape = [int(s) for s in folder.features[src]["shape"]]
         if len(shape) != 3 or 3 not in (shape[0], shape[2]):
-            raise InputError(f"{folder.info_path}: key 'features.{src}.shape' is {shape}, "
+            raise InputError(f"{folder.info_path}: field 'features.{src}.shape' is {shape}, "
                              "expected an RGB image (H, W, 3)")
         out[src] = dst
     return out
