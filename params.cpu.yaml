@@ -23,11 +23,12 @@ demos:                        # stage `demos`: scripted privileged demonstrator
   suites: [libero_object]
   tasks: null                 # task indices per suite; null = all 10
   robots:                     # who executes every task; role = how pairing uses the episodes
-    - {robot: Panda, role: agent, episodes_per_task: 12,   # inits 10-21; 20, 21 held out of training
+    - {robot: Panda, role: agent, episodes_per_task: 40,   # inits 10-49; 48, 49 held out of training
        first_init_state: 10}  # evaluation trials start from inits 0-9: scenes no demo used
     - {robot: UR5e, role: expert, episodes_per_task: 2,    # cross-embodiment expert videos
        first_init_state: 10}  # the Panda's scenes 10, 11: lat_eval compares the two robots
-  max_attempts_per_task: 15    # per robot and task (a failing libero_10 task costs 15 x 600 steps)
+  max_attempts_per_task: 40    # per robot and task; attempt k starts from init (first + k) mod 50,
+                               # so 10 + 40 never wraps into the evaluation's inits 0-9
   max_steps: 400              # step limit of one attempt (after settling)
   long_max_steps: 600         # the same for libero_10 (long-horizon)
   post_success_steps: 30      # keep recording after success (release, retreat)
@@ -127,7 +128,7 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
   labels: data/lat_labels     # latent codes of every episode (lat_label)
   image_key: observation.images.agentview
   fps: 20.0
-  holdout_init_states: [20, 21]   # these agent scenes never train: policy_eval scores them
+  holdout_init_states: [48, 49]   # these agent scenes never train: policy_eval scores them
   random_shift_px: 4          # training augmentation of the agent observation (paper: 0)
   store_cache_files: null     # data files a store keeps read while training (null = all)
   state_key: observation.state

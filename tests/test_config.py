@@ -46,6 +46,10 @@ def test_the_three_scales_spell_out_the_same_keys():
     # the cpu scale evaluates seen tasks from scenes no demonstration started from
     agent = next(r for r in cpu.demos.robots if r.role == "agent")
     assert agent.first_init_state >= cpu.eval.trials_per_task
+    # ... and no failed attempt wraps past init 49 into them (attempt k uses (first + k) mod 50)
+    assert agent.first_init_state + cpu.demos.max_attempts_per_task <= 50
+    assert all(agent.first_init_state <= i < agent.first_init_state + agent.episodes_per_task
+               for i in cpu.policy.holdout_init_states)
 
 
 def _write(tmp_path, text):
