@@ -17,8 +17,9 @@ $(STAMP): pyproject.toml constraints.txt scripts/setup.sh
 setup: ## install everything (idempotent; fast when up to date)
 	bash scripts/setup.sh
 
-test: $(STAMP) ## run the whole test suite
-	$(BIN)/python -m pytest -q
+TEST_WORKERS ?= 2
+test: $(STAMP) ## run the whole test suite, TEST_WORKERS processes at once (one thread each)
+	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist worksteal
 
 test-fast: $(STAMP) ## tests that need no simulator and take seconds
 	$(BIN)/python -m pytest -q -m "not sim and not slow"
