@@ -1,4 +1,9 @@
 import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -31,6 +36,40 @@ def test_one_worker_runs_in_process():
 def test_a_failing_job_stops_the_run():
     with pytest.raises(RuntimeError, match="job 2 broke"):
         list(run_jobs(_fail, range(4), workers=2))
+
+
+def _sleep_and_tell(folder):
+    Path(folder, str(os.getpid())).touch()
+    time.sleep(120)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return Path(f"/proc/{pid}/status").read_text().find("State:\tZ") < 0  # a zombie is dead
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="parent-death signal is Linux's")
+def test_workers_exit_when_the_stage_process_dies(tmp_path):
+    """Killing a stage must not leave its workers running their jobs (and writing its store)."""
+    code = ("from tests.sim.test_workers import _sleep_and_tell\n"
+            "from vivla.sim.workers import run_jobs\n"
+            f"list(run_jobs(_sleep_and_tell, [{str(tmp_path)!r}] * 2, workers=2))")
+    root = Path(__file__).resolve().parents[2]
+    stage = subprocess.Popen([sys.executable, "-c", code], cwd=root)
+    deadline = time.monotonic() + 60
+    while len(list(tmp_path.iterdir())) < 2 and time.monotonic() < deadline:
+        time.sleep(0.2)
+    pids = [int(p.name) for p in tmp_path.iterdir()]
+    assert len(pids) == 2 and all(_alive(p) for p in pids)
+    stage.send_signal(signal.SIGKILL)   # no cleanup at all: the pool cannot stop its workers
+    stage.wait()
+    deadline = time.monotonic() + 20
+    while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not any(_alive(p) for p in pids), "workers outlived the stage process"
 
 
 def _step_env(task_index):

@@ -4,11 +4,17 @@ MuJoCo and its EGL context are not shareable across processes, and one
 simulator keeps one core busy, so parallelism is processes. Workers are started
 with ``spawn`` (a forked EGL context is unusable) and each keeps the
 environments it built, keyed by ``EnvSpec``, across the jobs it receives.
+A worker exits when the stage's process dies: an orphan would go on with its
+job (a whole task of demos, minutes) beside the resumed stage.
 """
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing as mp
+import os
+import signal
+import sys
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any, TypeVar
@@ -35,6 +41,15 @@ def close_cached_envs() -> None:
         env.close()
 
 
+def exit_with_parent(parent_pid: int) -> None:
+    """Worker initializer: this process gets SIGTERM when ``parent_pid`` dies (Linux)."""
+    if sys.platform.startswith("linux"):
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
+    if os.getppid() != parent_pid:  # the parent died before the request took effect
+        os._exit(1)
+
+
 def run_jobs(fn: Callable[[J], R], jobs: Iterable[J], workers: int) -> Iterator[tuple[J, R]]:
     """Yield ``(job, fn(job))`` as jobs finish; ``workers == 1`` runs in this process.
 
@@ -50,7 +65,8 @@ def run_jobs(fn: Callable[[J], R], jobs: Iterable[J], workers: int) -> Iterator[
             close_cached_envs()
         return
     ctx = mp.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(workers, max(len(jobs), 1)), mp_context=ctx) as pool:
+    with ProcessPoolExecutor(max_workers=min(workers, max(len(jobs), 1)), mp_context=ctx,
+                             initializer=exit_with_parent, initargs=(os.getpid(),)) as pool:
         pending: dict[Any, J] = {pool.submit(fn, job): job for job in jobs}
         try:
             while pending:
