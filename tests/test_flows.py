@@ -98,7 +98,7 @@ def timed_project(tmp_path):
         "    cmd: echo start b >> order.log && sleep 2 && echo end b >> order.log && echo > b.txt\n"
         "    outs: [b.txt]\n"
         "  slow:\n"
-        "    cmd: echo start slow >> order.log && sleep 60 && echo > slow.txt\n"
+        "    cmd: echo start slow >> order.log && sleep 300 && echo > slow.txt\n"
         "    outs: [slow.txt]\n")
     subprocess.run([DVC, "init", "--no-scm", "-q"], cwd=tmp_path, check=True)
     return tmp_path
@@ -113,9 +113,10 @@ def test_independent_stages_run_one_at_a_time_and_a_stage_times_out(timed_projec
     assert (timed_project / "order.log").read_text().split("\n")[:4] == [
         "start a", "end a", "start b", "end b"]
     t0 = time.perf_counter()
-    with pytest.raises(TimeoutError, match="stage 'slow' ran past its 1 s timeout"):
-        reproduce(["slow"], repo_dir=str(timed_project), stage_timeout_s=1)
-    assert time.perf_counter() - t0 < 40  # stopped, not waited for
+    # 20 s: DVC itself needs seconds to start on loaded cores (1 s stopped it before the command).
+    with pytest.raises(TimeoutError, match="stage 'slow' ran past its 20 s timeout"):
+        reproduce(["slow"], repo_dir=str(timed_project), stage_timeout_s=20)
+    assert time.perf_counter() - t0 < 150  # stopped, not waited for
     assert (timed_project / "order.log").read_text().count("start slow") == 1  # not retried
     with pytest.raises(ValueError, match="concurrency must be at least 1"):
         reproduce(["a"], repo_dir=str(timed_project), concurrency=0)
