@@ -125,3 +125,47 @@ def test_save_load_round_trip_is_exact(tmp_path):
     assert torch.equal(a.reconstruction, b.reconstruction)
     assert torch.equal(loaded.quantizer.usage, model.quantizer.usage)
     assert loaded.config.codebook_size == 8 and loaded.config.num_latent_tokens == 3
+
+
+def saved_dinov2(folder, image_mean=(0.1, 0.2, 0.3)):
+    """A small random DINOv2 with its image processor, as `save_pretrained` lays them out."""
+    from transformers import BitImageProcessor, Dinov2Config, Dinov2Model
+
+    torch.manual_seed(1)
+    dino = Dinov2Model(Dinov2Config(image_size=48, hidden_size=24, num_hidden_layers=2,
+                                    num_attention_heads=2, patch_size=8, layerscale_value=0.5))
+    dino.save_pretrained(folder)
+    BitImageProcessor(image_mean=list(image_mean), image_std=[0.5, 0.5, 0.5]).save_pretrained(folder)
+    return dino
+
+
+def test_a_pretrained_dinov2_folder_is_loaded_and_used(tmp_path):
+    import shutil
+
+    dino = saved_dinov2(tmp_path / "dinov2")
+    config = small_config(dinov2_path=str(tmp_path / "dinov2"))
+    model = LatentActionTokenizer.from_config(config)
+    # the folder's weights and architecture, not the config's small random DINOv2
+    for name, p in dino.state_dict().items():
+        assert torch.equal(model.encoder.dinov2.state_dict()[name], p), name
+    assert model.encoder.dinov2.config.hidden_size == 24
+    assert model.encoder.dinov2.config.layerscale_value == 0.5
+    # the folder's normalisation
+    assert model.encoder.mean.flatten().tolist() == pytest.approx([0.1, 0.2, 0.3])
+    assert model.encoder.std.flatten().tolist() == pytest.approx([0.5, 0.5, 0.5])
+    x, y = frames()                     # 32 px frames: DINOv2 interpolates its 48 px positions
+    model.eval()
+    out = model(x, y)
+    # a trained tokenizer reloads without the DINOv2 folder
+    model.save_pretrained(tmp_path / "lat")
+    shutil.rmtree(tmp_path / "dinov2")
+    again = LatentActionTokenizer.from_pretrained(tmp_path / "lat").eval()
+    assert torch.equal(again(x, y).indices, out.indices)
+    assert torch.allclose(again.encoder.mean, model.encoder.mean)
+
+
+def test_a_dinov2_folder_without_its_processor_is_named(tmp_path):
+    saved_dinov2(tmp_path / "dinov2")
+    (tmp_path / "dinov2" / "preprocessor_config.json").unlink()
+    with pytest.raises(FileNotFoundError, match="dinov2/preprocessor_config.json"):
+        LatentActionTokenizer.from_config(small_config(dinov2_path=str(tmp_path / "dinov2")))

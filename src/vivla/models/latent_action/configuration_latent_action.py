@@ -12,6 +12,8 @@ from vivla.config import LatModelParams
 _DEFAULTS = LatModelParams()
 
 DISCRIMINATORS = ("none", "local", "local_global")
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
 class LatentActionConfig(PretrainedConfig):
@@ -24,10 +26,12 @@ class LatentActionConfig(PretrainedConfig):
         image_size (`int`): square frame size in pixels [224].
         dinov2 (`dict`): kwargs of a `Dinov2Config` for the frame encoder
             (hidden_size, num_hidden_layers, num_attention_heads, mlp_ratio,
-            patch_size) [ViT-B/14: 768, 12, 12, 4, 14]. Ignored when
-            `dinov2_path` is set.
+            patch_size) [ViT-B/14: 768, 12, 12, 4, 14]. With `dinov2_path`,
+            `LatentActionTokenizer.from_config` replaces it by the folder's config.
         dinov2_path (`str`, *optional*): folder of pretrained DINOv2 weights
             (`Dinov2Model.from_pretrained`); never downloaded.
+        image_mean, image_std (`list[float]`): the frame normalisation DINOv2 sees
+            [ImageNet's; with `dinov2_path`, the folder's image processor's].
         freeze_dinov2 (`bool`): keep the DINOv2 weights fixed [True].
         hidden_size (`int`): width of the spatial-temporal transformer [768].
         num_layers (`int`): spatial-temporal blocks L [12].
@@ -80,6 +84,8 @@ class LatentActionConfig(PretrainedConfig):
         dinov2: dict[str, Any] | None = None,
         dinov2_path: str | None = None,
         freeze_dinov2: bool = _DEFAULTS.freeze_dinov2,
+        image_mean: list[float] | None = None,
+        image_std: list[float] | None = None,
         hidden_size: int = _DEFAULTS.hidden_size,
         num_layers: int = _DEFAULTS.num_layers,
         num_heads: int = _DEFAULTS.num_heads,
@@ -124,6 +130,8 @@ class LatentActionConfig(PretrainedConfig):
         self.dinov2 = dict(dinov2 or _DEFAULTS.dinov2.model_dump())
         self.dinov2_path = dinov2_path
         self.freeze_dinov2 = freeze_dinov2
+        self.image_mean = list(image_mean or IMAGENET_MEAN)
+        self.image_std = list(image_std or IMAGENET_STD)
         self.hidden_size = hidden_size
         self.num_layers = num_layers
         self.num_heads = num_heads

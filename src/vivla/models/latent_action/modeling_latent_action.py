@@ -10,6 +10,7 @@ defines the networks. Frames are float tensors in [0, 1], shape (B, 3, H, W).
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import torch
@@ -18,9 +19,12 @@ from torch import nn
 from transformers import Dinov2Config, Dinov2Model, PreTrainedModel
 
 from vivla.models.latent_action.configuration_latent_action import LatentActionConfig
+from vivla.models.pretrained import image_processor_settings
 
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
+# Fields of a saved config that say where it came from, not what the network is.
+_CONFIG_BOOKKEEPING = ("architectures", "transformers_version", "model_type", "dtype", "torch_dtype",
+                       "_name_or_path")
+
 
 
 class MLP(nn.Sequential):
@@ -151,9 +155,12 @@ class VectorQuantizer(nn.Module):
 class LatentActionEncoder(nn.Module):
     """(I_t, I_{t+H}) -> l_z continuous latent actions (before quantization)."""
 
-    def __init__(self, config: LatentActionConfig):
+    def __init__(self, config: LatentActionConfig, dinov2: Dinov2Model | None = None):
         super().__init__()
-        self.dinov2 = Dinov2Model(Dinov2Config(image_size=config.image_size, **config.dinov2))
+        # `dinov2`: pretrained weights, used as they are (a random one is never built first)
+        if dinov2 is None:
+            dinov2 = Dinov2Model(Dinov2Config(**{"image_size": config.image_size, **config.dinov2}))
+        self.dinov2 = dinov2
         dino = self.dinov2.config
         if config.image_size % dino.patch_size:
             raise ValueError(f"image_size {config.image_size} is not a multiple of the DINOv2 "
@@ -162,8 +169,8 @@ class LatentActionEncoder(nn.Module):
         self.dinov2.requires_grad_(not config.freeze_dinov2)
         # Persistent: from_pretrained builds the model on the meta device and restores buffers
         # from the checkpoint only (a non-persistent buffer would come back uninitialised).
-        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1))
-        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1))
+        self.register_buffer("mean", torch.tensor(config.image_mean).view(1, 3, 1, 1))
+        self.register_buffer("std", torch.tensor(config.image_std).view(1, 3, 1, 1))
         n = (config.image_size // dino.patch_size) ** 2
         d, lz = config.hidden_size, config.num_latent_tokens
         self.num_latent_tokens = lz
@@ -273,9 +280,9 @@ class LatentActionTokenizer(PreTrainedModel):
     base_model_prefix = "latent_action"
     main_input_name = "frame_t"
 
-    def __init__(self, config: LatentActionConfig):
+    def __init__(self, config: LatentActionConfig, dinov2: Dinov2Model | None = None):
         super().__init__(config)
-        self.encoder = LatentActionEncoder(config)
+        self.encoder = LatentActionEncoder(config, dinov2)
         self.quantizer = VectorQuantizer(config.codebook_size, config.code_dim,
                                          config.commitment_cost, config.usage_decay)
         self.decoder = FrameDecoder(config)
@@ -290,15 +297,22 @@ class LatentActionTokenizer(PreTrainedModel):
 
     @classmethod
     def from_config(cls, config: LatentActionConfig) -> LatentActionTokenizer:
-        """A fresh tokenizer; with ``config.dinov2_path`` the encoder gets those weights."""
-        model = cls(config)
-        if config.dinov2_path:
-            pretrained = Dinov2Model.from_pretrained(config.dinov2_path, local_files_only=True)
-            model.encoder.dinov2 = pretrained.requires_grad_(not config.freeze_dinov2)
-            model.config.dinov2 = {k: getattr(pretrained.config, k) for k in
-                                   ("hidden_size", "num_hidden_layers", "num_attention_heads",
-                                    "mlp_ratio", "patch_size")}
-        return model
+        """A fresh tokenizer; with ``config.dinov2_path`` the encoder is that folder's DINOv2.
+
+        The saved config then holds the folder's DINOv2 config (its own image size: the
+        position embeddings keep their shape and are interpolated to ``image_size``) and its
+        image normalisation, so a trained tokenizer reloads without the folder.
+        """
+        if not config.dinov2_path:
+            return cls(config)
+        pretrained = Dinov2Model.from_pretrained(config.dinov2_path, local_files_only=True)
+        settings = image_processor_settings(config.dinov2_path)
+        config = copy.deepcopy(config)
+        config.dinov2 = {k: v for k, v in pretrained.config.to_diff_dict().items()
+                         if k not in _CONFIG_BOOKKEEPING}
+        config.dinov2["image_size"] = pretrained.config.image_size
+        config.image_mean, config.image_std = settings["image_mean"], settings["image_std"]
+        return cls(config, pretrained)
 
     def generator_parameters(self) -> list[nn.Parameter]:
         """Encoder, quantizer and decoder parameters (everything but the discriminator)."""

@@ -16,6 +16,10 @@ DECODING_MODES = ("parallel", "autoregressive")
 DECODER_CONTEXTS = ("act", "act_and_observation")
 
 # A small random Qwen2.5-VL: the tiny scale (2-core CPU). Same class as the paper's 3B/7B.
+# OpenAI CLIP normalisation, Qwen2-VL's image processor default.
+CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
+CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
+
 TINY_BACKBONE: dict[str, Any] = {
     "text_config": {
         "hidden_size": 128, "intermediate_size": 256, "num_hidden_layers": 3,
@@ -73,6 +77,9 @@ class ViVLAConfig(PretrainedConfig):
             from [0, max] per training sample [0.5, 0.5]; off at inference.
         code_loss_weight, structure_loss_weight, action_loss_weight (`float`): loss weights.
         token_ids (`dict`): ids of the special tokens, set by `vivla.models.vivla.vocabulary`.
+        image_mean, image_std (`list[float]`): the pixel normalisation the backbone's vision
+            tower sees [OpenAI CLIP's, Qwen2-VL's default; with a pretrained backbone,
+            its folder's image processor's].
     """
 
     model_type = "vivla"
@@ -107,6 +114,8 @@ class ViVLAConfig(PretrainedConfig):
         structure_loss_weight: float = _DEFAULTS.structure_loss_weight,
         action_loss_weight: float = _DEFAULTS.action_loss_weight,
         token_ids: dict[str, Any] | None = None,
+        image_mean: list[float] | None = None,
+        image_std: list[float] | None = None,
         **kwargs: Any,
     ):
         if decoding not in DECODING_MODES:
@@ -158,6 +167,8 @@ class ViVLAConfig(PretrainedConfig):
         self.structure_loss_weight = structure_loss_weight
         self.action_loss_weight = action_loss_weight
         self.token_ids = dict(token_ids or {})
+        self.image_mean = list(image_mean or CLIP_MEAN)
+        self.image_std = list(image_std or CLIP_STD)
         super().__init__(**kwargs)
 
     @property

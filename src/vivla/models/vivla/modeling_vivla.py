@@ -98,9 +98,13 @@ class ViVLAForActionPrediction(PreTrainedModel):
     supports_gradient_checkpointing = True
     _no_split_modules = ["Qwen2_5_VLDecoderLayer", "Qwen2_5_VLVisionBlock"]
 
-    def __init__(self, config: ViVLAConfig):
+    def __init__(self, config: ViVLAConfig,
+                 backbone: Qwen2_5_VLForConditionalGeneration | None = None):
         super().__init__(config)
-        self.backbone = Qwen2_5_VLForConditionalGeneration(Qwen2_5_VLConfig(**config.backbone))
+        # `backbone`: pretrained weights, used as they are (a random one is never built first)
+        if backbone is None:
+            backbone = Qwen2_5_VLForConditionalGeneration(Qwen2_5_VLConfig(**config.backbone))
+        self.backbone = backbone
         text = self.backbone.config.text_config
         observation = (config.observation_tokens
                        if config.action_decoder_context == "act_and_observation" else 0)

@@ -35,9 +35,9 @@ from vivla.models.vivla.vocabulary import TokenIds
 
 SAMPLE_KINDS = ("full", "reasoning", "no_video", "localisation")
 IGNORE = -100
-# OpenAI CLIP normalisation, Qwen2-VL's image processor default.
-IMAGE_MEAN = (0.48145466, 0.4578275, 0.40821073)
-IMAGE_STD = (0.26862954, 0.26130258, 0.27577711)
+# The user turn's frame without a chat template (the tiny tokenizer): Qwen's, no system prompt.
+DEFAULT_HEADER = "<|im_start|>user\n"
+DEFAULT_FOOTER = "<|im_end|>\n<|im_start|>assistant\n"
 
 
 @dataclass
@@ -145,6 +145,24 @@ class _Layout:
         self.text([token])
 
 
+def chat_frame(tokenizer) -> tuple[str, str]:
+    """The text before and after a user message (up to the assistant's turn).
+
+    From the tokenizer's chat template where it has one (Qwen2.5-VL's adds its default system
+    prompt), so the policy is prompted the way the pretrained backbone was tuned.
+    """
+    if not getattr(tokenizer, "chat_template", None):
+        return DEFAULT_HEADER, DEFAULT_FOOTER
+    marker = "\x00VIVLA_USER_MESSAGE\x00"
+    text = tokenizer.apply_chat_template([{"role": "user", "content": marker}], tokenize=False,
+                                         add_generation_prompt=True)
+    if text.count(marker) != 1:
+        raise ValueError(f"the tokenizer's chat template does not place a user message once "
+                         f"(rendered {text!r})")
+    header, footer = text.split(marker)
+    return header, footer
+
+
 class SequenceBuilder:
     """Turns `PolicySample`s into `Encoded` sequences (and the pieces inference needs)."""
 
@@ -162,8 +180,10 @@ class SequenceBuilder:
         self.tokens_per_second = vision.get("tokens_per_second", 2)
         self.grid = config.image_size // self.patch          # patches per side
         self.merged = self.grid // self.merge                # merged tokens per side
-        self.header = self._tok("<|im_start|>user\n")
-        self.footer = self._tok("<|im_end|>\n<|im_start|>assistant\n")
+        header, footer = chat_frame(tokenizer)
+        self.header, self.footer = self._tok(header), self._tok(footer)
+        self.mean = torch.tensor(config.image_mean, dtype=torch.float32).view(1, 3, 1, 1)
+        self.std = torch.tensor(config.image_std, dtype=torch.float32).view(1, 3, 1, 1)
         self._instruction_cache: dict[str, list[int]] = {}
         # (temporal, spatial) ratios used instead of drawing them (benchmarks, ablations)
         self.fixed_mask_ratios: tuple[float, float] | None = None
@@ -184,9 +204,7 @@ class SequenceBuilder:
         s = self.config.image_size
         if x.shape[-2:] != (s, s):
             x = F.interpolate(x, size=(s, s), mode="bilinear", antialias=True, align_corners=False)
-        mean = torch.tensor(IMAGE_MEAN).view(1, 3, 1, 1)
-        std = torch.tensor(IMAGE_STD).view(1, 3, 1, 1)
-        return (x.clamp(0, 1) - mean) / std
+        return (x.clamp(0, 1) - self.mean) / self.std
 
     def patchify(self, x: torch.Tensor) -> torch.Tensor:
         """(T, 3, S, S), T a multiple of the temporal patch -> (T/2 * gh * gw, 3*2*p*p).
