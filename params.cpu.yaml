@@ -177,6 +177,7 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     log_every: 10
     data_workers: 1           # one DataLoader process builds batches while the step runs
     mixed_precision: "no"
+    gradient_checkpointing: false   # recompute layer activations in backward (the paper scale's memory)
     output: models/pretrain
   posttrain:
     robot: Panda              # the target robot (agent embodiment) post-trained on
@@ -194,6 +195,7 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     log_every: 10
     data_workers: 1
     mixed_precision: "no"
+    gradient_checkpointing: false   # recompute layer activations in backward (the paper scale's memory)
     lora: {r: 16, alpha: 32, dropout: 0.05,
            target_modules: [q_proj, k_proj, v_proj, o_proj, gate_proj, up_proj, down_proj]}
     output: models/posttrain

@@ -169,6 +169,7 @@ policy:                       # ViVLA at the paper's scale (Qwen2.5-VL from a lo
     log_every: 50
     data_workers: 4
     mixed_precision: bf16
+    gradient_checkpointing: true   # recompute layer activations in backward: memory for time (ours; 8 samples per GPU)
     output: models/pretrain
   posttrain:
     robot: Panda
@@ -186,6 +187,7 @@ policy:                       # ViVLA at the paper's scale (Qwen2.5-VL from a lo
     log_every: 50
     data_workers: 4
     mixed_precision: bf16
+    gradient_checkpointing: true   # recompute layer activations in backward: memory for time (ours; 8 samples per GPU)
     lora: {r: 32, alpha: 64, dropout: 0.05,
            target_modules: [q_proj, k_proj, v_proj, o_proj, gate_proj, up_proj, down_proj]}
     output: models/posttrain

@@ -363,6 +363,9 @@ class PolicyTrainParams(StrictModel):
         default=0, description="DataLoader worker processes building batches ahead (0: in the "
         "training process). Batches are a function of (seed, step), whatever the count.")
     mixed_precision: Literal["no", "bf16"] = "no"
+    gradient_checkpointing: bool = Field(
+        default=False, description="Recompute each backbone layer's activations in the backward "
+        "pass instead of keeping them: memory for about a third more compute.")
     output: str = "models/pretrain"
 
     @model_validator(mode="after")

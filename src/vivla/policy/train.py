@@ -148,6 +148,10 @@ class PolicyTrainer:
         self.accelerator = Accelerator(cpu=not torch.cuda.is_available(),
                                        mixed_precision=train.mixed_precision,
                                        kwargs_handlers=[ddp])
+        if train.gradient_checkpointing:
+            # not reentrant: LoRA leaves the inputs of a checkpointed layer without grad
+            core_model = model.base_model.model if hasattr(model, "peft_config") else model
+            core_model.activation_checkpointing_enable({"use_reentrant": False})
         opt = torch.optim.AdamW(parameter_groups(model, train), weight_decay=train.weight_decay)
         self.ddp, self.opt = self.accelerator.prepare(model, opt)
         self.model = self.accelerator.unwrap_model(self.ddp)

@@ -61,6 +61,34 @@ def test_save_load_round_trip_is_exact(tiny_policy, tmp_path):
     assert loaded.config.token_ids == model.config.token_ids
 
 
+@pytest.mark.parametrize("lora", [False, True])
+def test_gradient_checkpointing_gives_the_same_gradients(lora):
+    from peft import get_peft_model
+
+    from vivla.config import PolicyParams
+    from vivla.policy.train import lora_config
+
+    model, _, builder = make_policy()
+    model.config.backbone["text_config"]["attention_dropout"] = 0.0
+    no_dropout = PolicyParams(posttrain={"lora": {"dropout": 0.0}})
+    net = get_peft_model(model, lora_config(no_dropout)) if lora else model
+    net.train()
+    batch = _batch(model, builder)
+
+    def gradients():
+        net.zero_grad(set_to_none=True)
+        net(**batch)["loss"].backward()
+        return {n: p.grad.clone() for n, p in net.named_parameters() if p.grad is not None}
+
+    plain = gradients()
+    model.activation_checkpointing_enable({"use_reentrant": False})
+    assert model.backbone.model.language_model.gradient_checkpointing
+    checkpointed = gradients()
+    assert plain.keys() == checkpointed.keys() and any("layers" in n for n in plain)
+    for name, g in plain.items():
+        assert torch.allclose(g, checkpointed[name], atol=1e-6), name
+
+
 def test_lora_leaves_the_base_weights_unchanged_and_merges(tiny_policy, tmp_path):
     from peft import PeftModel, get_peft_model
 
