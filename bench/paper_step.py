@@ -63,9 +63,10 @@ QWEN25_VL_3B = {
 QWEN_VOCAB = 151936          # the 3B model's embedding rows
 QWEN_TOKENS = 151665         # its tokenizer's length (ViVLA's tokens come after these)
 INSTRUCTION = "put both the alphabet soup and the tomato sauce in the basket"
-# Module names of one repeated layer (FLOPs per layer scale the cut step to full depth).
-TEXT_LAYER = re.compile(r"language_model\.layers\.\d+$")
-VISION_BLOCK = re.compile(r"visual\.blocks\.\d+$")
+# Module names of one repeated layer (FLOPs per layer scale the cut step to full depth): by
+# attribute path under the model's forward, by class name where inference calls the part.
+TEXT_LAYER = re.compile(r"(language_model|Qwen2_5_VLTextModel)\.layers\.\d+$")
+VISION_BLOCK = re.compile(r"(visual|Qwen2_5_VisionTransformerPretrainedModel)\.blocks\.\d+$")
 
 
 def cut_backbone(backbone: dict, text_layers: int | None, vision_layers: int | None) -> dict:

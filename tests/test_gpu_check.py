@@ -50,3 +50,6 @@ def test_the_full_depth_flops_of_a_cut_model_match_the_full_model():
     assert not full["extrapolated"] and cut["extrapolated"]
     assert cut["step_tflops"] < 0.8 * full["step_tflops"]
     assert cut["full_depth_step_tflops"] == pytest.approx(full["step_tflops"], rel=0.02)
+    # inference calls the towers directly: their layers are found by class name there
+    inference = paper_step("--piece", "inference", "--text-layers", "1", "--vision-layers", "1")
+    assert inference["full_depth_step_tflops"] > 1.2 * inference["step_tflops"]

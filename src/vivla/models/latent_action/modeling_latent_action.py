@@ -26,7 +26,6 @@ _CONFIG_BOOKKEEPING = ("architectures", "transformers_version", "model_type", "d
                        "_name_or_path")
 
 
-
 class MLP(nn.Sequential):
     def __init__(self, dim: int, hidden: int, out: int | None = None):
         super().__init__(nn.Linear(dim, hidden), nn.GELU(), nn.Linear(hidden, out or dim))

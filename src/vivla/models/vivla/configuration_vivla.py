@@ -15,11 +15,11 @@ _LAT_DEFAULTS = LatModelParams()   # the code book comes from the latent action 
 DECODING_MODES = ("parallel", "autoregressive")
 DECODER_CONTEXTS = ("act", "act_and_observation")
 
-# A small random Qwen2.5-VL: the tiny scale (2-core CPU). Same class as the paper's 3B/7B.
 # OpenAI CLIP normalisation, Qwen2-VL's image processor default.
 CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
 CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
 
+# A small random Qwen2.5-VL: the tiny scale (2-core CPU). Same class as the paper's 3B/7B.
 TINY_BACKBONE: dict[str, Any] = {
     "text_config": {
         "hidden_size": 128, "intermediate_size": 256, "num_hidden_layers": 3,
