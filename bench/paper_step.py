@@ -232,7 +232,7 @@ def run_policy(args) -> dict:
     else:
         stage = params.policy.pretrain if args.piece == "pretrain" else params.policy.posttrain
         train = stage.model_copy(update={
-            "steps": args.steps + 2, "batch_size": args.micro_batch,
+            "steps": 2, "batch_size": args.micro_batch,
             "micro_batch_size": args.micro_batch, "data_workers": 0, "warmup_steps": 0,
             "mixed_precision": "bf16" if args.device == "cuda" and args.dtype == "fp32" else "no"})
         net = model
@@ -241,9 +241,10 @@ def run_policy(args) -> dict:
             net = get_peft_model(model, lora_config(params.policy))
         trainer = PolicyTrainer(net, builder, data, mix, train, params.policy.seed, "bench")
         with FlopCounterMode(display=False) as counter:
-            trainer.train_step()
+            trainer.train_step()                  # batch 0, its FLOPs counted
         times = []
         for _ in range(args.steps):
+            trainer.step = 0                      # batch 0 again: the step timed is the one counted
             sync(args.device)
             t = time.perf_counter()
             trainer.train_step()
