@@ -236,3 +236,27 @@ tracking:                     # MLflow (MLFLOW_TRACKING_URI overrides tracking_u
   tracking_uri: sqlite:///mlruns.db
   artifact_dir: mlartifacts
   enabled: true
+
+ablations:                    # sweeps of the paper's experiments, run by flows/ablations.py:
+                              # sweep -> variant -> overrides (as `vivla -s` takes them);
+                              # the first variant is the reference (this file's defaults)
+  latent_prediction:          # Table 4 (a)
+    a3c: []
+    genie: ["lat.variants={genie: {cycle: false, discriminator: none}, a3c: {}}"]  # genie labels the data
+    no_prediction: [policy.model.code_loss_weight=0, policy.mix.reasoning=0]
+  latent_framework:           # Table 4 (b): the A3C tokenizer without one of its parts
+    a3c: []
+    no_discriminator: ["lat.variants={a3c: {discriminator: none}, genie: {cycle: false, discriminator: none}}"]
+    local_discriminator: ["lat.variants={a3c: {discriminator: local}, genie: {cycle: false, discriminator: none}}"]
+    no_latent_buffer: ["lat.variants={a3c: {buffer_batches: 0}, genie: {cycle: false, discriminator: none}}"]
+  masking:                    # Table 4 (c)
+    temporal_spatial: []
+    spatial_only: [policy.model.temporal_mask_max=0]
+    none: [policy.model.temporal_mask_max=0, policy.model.spatial_mask_max=0]
+  decoding:                   # Table 4 (d)
+    parallel: []
+    autoregressive: [policy.model.decoding=autoregressive]
+  language_video:             # the language / video table: the same policy, evaluated without one input
+    full: ["eval.conditions=[full]", eval.seen_conditions=null]
+    no_language: ["eval.conditions=[no_language]", eval.seen_conditions=null]
+    no_video: ["eval.conditions=[no_video]", eval.seen_conditions=null]

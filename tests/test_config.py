@@ -127,7 +127,9 @@ def test_tokenizer_params_mirror_the_model_config():
     from vivla.models.latent_action import LatentActionConfig
 
     init = inspect.signature(LatentActionConfig.__init__).parameters
-    assert set(LatModelParams.model_fields) == set(init) - {"self", "kwargs"}
+    # the normalisation is not a knob: ImageNet's, or the pretrained DINOv2 folder's
+    assert set(LatModelParams.model_fields) == set(init) - {"self", "kwargs", "image_mean",
+                                                            "image_std"}
     cfg = LatentActionConfig(**LatModelParams().model_dump())
     assert cfg.codebook_size == 16 and cfg.dinov2["patch_size"] == 8
 
@@ -141,3 +143,42 @@ def test_training_launcher_must_start_vivla_and_dvc_yaml_uses_it(tmp_path):
     stages = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
     assert stages["pretrain"]["cmd"] == "${policy.launcher} pretrain"
     assert stages["posttrain"]["cmd"] == "${policy.launcher} posttrain"
+
+
+@pytest.mark.parametrize("name", ["params.yaml", "params.cpu.yaml", "params.paper.yaml"])
+def test_each_scale_holds_the_papers_ablation_sweeps(name):
+    from vivla.config import apply_overrides, read_yaml_mapping
+
+    params = load_params(ROOT / name)
+    sweeps = params.ablations
+    # Table 4 (a)-(d) and the language / video table, each with its reference first
+    assert list(sweeps) == ["latent_prediction", "latent_framework", "masking", "decoding",
+                            "language_video"]
+    assert list(sweeps["decoding"]) == ["parallel", "autoregressive"]
+    assert all(overrides == [] for sweep, variants in sweeps.items() if sweep != "language_video"
+               for overrides in list(variants.values())[:1])
+    # a variant's overrides give the params it names
+    raw = read_yaml_mapping(ROOT / name)
+    variant = parse_params(apply_overrides(raw, sweeps["masking"]["none"]))
+    assert variant.policy.model.temporal_mask_max == variant.policy.model.spatial_mask_max == 0
+    genie = parse_params(apply_overrides(raw, sweeps["latent_prediction"]["genie"]))
+    assert next(iter(genie.lat.variants)) == "genie"       # the genie tokenizer labels the data
+    assert parse_params(apply_overrides(raw, sweeps["decoding"]["autoregressive"])
+                        ).policy.model.decoding == "autoregressive"
+
+
+def test_a_bad_ablation_override_is_named_when_the_file_is_read(tmp_path):
+    base = (ROOT / "params.yaml").read_text()
+    path = _write(tmp_path, base.replace("policy.model.decoding=autoregressive",
+                                         "policy.model.decodng=autoregressive"))
+    with pytest.raises(ParamsError, match=r"(?s)ablations\.decoding\.autoregressive.*unknown key "
+                                          r"'policy\.model\.decodng'"):
+        load_params(path)
+    path = _write(tmp_path, base.replace("policy.model.decoding=autoregressive",
+                                         "policy.model.decoding=sideways"))
+    with pytest.raises(ParamsError, match=r"(?s)ablations\.decoding\.autoregressive.*'policy\.model\.decoding': Input"):
+        load_params(path)
+    path = _write(tmp_path, base.replace("policy.model.decoding=autoregressive",
+                                         "policy.model.decoding"))
+    with pytest.raises(ParamsError, match=r"(?s)ablations\.decoding\.autoregressive.*key\.path=value"):
+        load_params(path)

@@ -565,6 +565,12 @@ class Params(StrictModel):
     policy: PolicyParams = PolicyParams()
     eval: EvalParams = EvalParams()
     tracking: TrackingParams = TrackingParams()
+    ablations: dict[str, dict[str, list[str]]] = Field(
+        default_factory=dict, description="Named sweeps (the paper's Table 4 and its language / "
+        "video table): sweep -> variant -> param overrides (`key.path=value`, as `vivla -s` "
+        "takes them); the first variant of a sweep is its reference, the rest change one "
+        "design decision each.")
+
 
 
 class ParamsError(ValueError):
@@ -618,9 +624,28 @@ def format_validation_error(err: ValidationError, source: str, model: type[BaseM
 
 def parse_params(data: dict[str, Any] | None, source: str = "<params>") -> Params:
     try:
-        return Params.model_validate(data or {})
+        params = Params.model_validate(data or {})
     except ValidationError as err:
         raise ParamsError(format_validation_error(err, source, Params)) from None
+    check_ablations(params, source)
+    return params
+
+
+def check_ablations(params: Params, source: str = "<params>") -> None:
+    """Every variant of every sweep gives valid params: checked when the file is read, not
+    hours later when a sweep reaches the variant."""
+    base = params.model_dump(mode="json", exclude={"ablations"})
+    for sweep, variants in params.ablations.items():
+        if not variants:
+            raise ParamsError(f"{source}: ablations.{sweep}: a sweep needs at least one variant")
+        for variant, overrides in variants.items():
+            where = f"{source}: ablations.{sweep}.{variant}"
+            try:
+                Params.model_validate(apply_overrides(base, overrides))
+            except ParamsError as err:
+                raise ParamsError(f"{where}: {err}") from None
+            except ValidationError as err:
+                raise ParamsError(format_validation_error(err, where, Params)) from None
 
 
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
