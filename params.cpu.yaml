@@ -178,6 +178,7 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     data_workers: 1           # one DataLoader process builds batches while the step runs
     mixed_precision: "no"
     gradient_checkpointing: false   # recompute layer activations in backward (the paper scale's memory)
+    sharding: none             # several processes: fsdp shards weights, gradients, optimizer over them; none = DDP
     output: models/pretrain
   posttrain:
     robot: Panda              # the target robot (agent embodiment) post-trained on
@@ -196,6 +197,7 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     data_workers: 1
     mixed_precision: "no"
     gradient_checkpointing: false   # recompute layer activations in backward (the paper scale's memory)
+    sharding: none             # post-training is never sharded (LoRA)
     lora: {r: 16, alpha: 32, dropout: 0.05,
            target_modules: [q_proj, k_proj, v_proj, o_proj, gate_proj, up_proj, down_proj]}
     output: models/posttrain

@@ -170,6 +170,7 @@ policy:                       # ViVLA at the paper's scale (Qwen2.5-VL from a lo
     data_workers: 4
     mixed_precision: bf16
     gradient_checkpointing: true   # recompute layer activations in backward: memory for time (ours; 8 samples per GPU)
+    sharding: fsdp             # several processes: fsdp shards weights, gradients, optimizer over them; none = DDP
     output: models/pretrain
   posttrain:
     robot: Panda
@@ -188,6 +189,7 @@ policy:                       # ViVLA at the paper's scale (Qwen2.5-VL from a lo
     data_workers: 4
     mixed_precision: bf16
     gradient_checkpointing: true   # recompute layer activations in backward: memory for time (ours; 8 samples per GPU)
+    sharding: none             # post-training is never sharded (LoRA)
     lora: {r: 32, alpha: 64, dropout: 0.05,
            target_modules: [q_proj, k_proj, v_proj, o_proj, gate_proj, up_proj, down_proj]}
     output: models/posttrain

@@ -182,3 +182,14 @@ def test_a_bad_ablation_override_is_named_when_the_file_is_read(tmp_path):
                                          "policy.model.decoding"))
     with pytest.raises(ParamsError, match=r"(?s)ablations\.decoding\.autoregressive.*key\.path=value"):
         load_params(path)
+
+
+def test_only_pretraining_is_sharded():
+    from pydantic import ValidationError
+
+    from vivla.config import PolicyTrainParams, PosttrainParams
+
+    assert PolicyTrainParams(sharding="fsdp").sharding == "fsdp"
+    with pytest.raises(ValidationError, match="post-training is not sharded"):
+        PosttrainParams(sharding="fsdp")
+    assert load_params(ROOT / "params.paper.yaml").policy.pretrain.sharding == "fsdp"

@@ -366,6 +366,10 @@ class PolicyTrainParams(StrictModel):
     gradient_checkpointing: bool = Field(
         default=False, description="Recompute each backbone layer's activations in the backward "
         "pass instead of keeping them: memory for about a third more compute.")
+    sharding: Literal["none", "fsdp"] = Field(
+        default="none", description="With several processes: none = each holds the whole model "
+        "(DDP averages the gradients); fsdp = parameters, gradients and optimizer state sharded "
+        "over them (torch FSDP2, a group per decoder layer and vision block).")
     output: str = "models/pretrain"
 
     @model_validator(mode="after")
@@ -387,6 +391,14 @@ class PosttrainParams(PolicyTrainParams):
     robot: str = Field(default="Panda", description="Target robot: the agent embodiment trained on.")
     lora: LoraParams = LoraParams()
     output: str = "models/posttrain"
+
+    @field_validator("sharding")
+    @classmethod
+    def _lora_is_not_sharded(cls, v: str) -> str:
+        if v != "none":
+            raise ValueError("post-training is not sharded: LoRA trains 2% of the weights, the "
+                             "frozen rest fits one GPU in bf16 (README 'Per GPU'); use none")
+        return v
 
 
 class PolicyEvalParams(StrictModel):

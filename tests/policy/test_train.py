@@ -160,25 +160,44 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.mark.slow
-@pytest.mark.skipif(os.cpu_count() < 2, reason="needs two cores")
-def test_two_process_pretrain_through_accelerate(policy_project, tmp_path):
-    root = _copy(policy_project, tmp_path)
-    params_file = root / "params.yaml"
+def _two_process_pretrain(project: Path, tmp_path: Path, name: str, **pretrain) -> Path:
     import yaml
 
-    params_file.write_text(yaml.safe_dump(policy_params(pretrain={"steps": 2}).model_dump(mode="json")))
+    root = _copy(project, tmp_path / name)
+    params_file = root / "params.yaml"
+    # a checkpoint after every step: the sharded save is a collective of both processes
+    params_file.write_text(yaml.safe_dump(policy_params(pretrain={"steps": 2, "checkpoint_every": 1,
+                                                                  **pretrain})
+                                          .model_dump(mode="json")))
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(Path(__file__).parents[2] / "src")}
-    # torchrun starts the two processes; Accelerator sees RANK / WORLD_SIZE and runs DDP over
+    # torchrun starts the two processes; Accelerator sees RANK / WORLD_SIZE and runs over
     # gloo (`accelerate launch --cpu` would need mpirun for several CPU processes).
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
            "--master_port", str(free_port()), "-m", "vivla.cli", "-p", str(params_file),
            "pretrain"]
-    r = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, timeout=600)
+    r = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
-    info = json.loads((root / "metrics/pretrain.json").read_text())
-    assert info["processes"] == 2
-    assert (root / "models/pretrain/model.safetensors").exists()
+    assert json.loads((root / "metrics/pretrain.json").read_text())["processes"] == 2
+    assert ("model sharded over 2 processes" in r.stderr) == (pretrain.get("sharding") == "fsdp")
+    return root / "models/pretrain"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(os.cpu_count() < 2, reason="needs two cores")
+def test_two_process_pretrain_sharded_or_not_trains_the_same_model(policy_project, tmp_path):
+    from safetensors.torch import load_file
+
+    from vivla.models.vivla import ViVLAForActionPrediction
+
+    replicated = _two_process_pretrain(policy_project, tmp_path, "ddp")
+    sharded = _two_process_pretrain(policy_project, tmp_path, "fsdp", sharding="fsdp")
+    a, b = load_file(replicated / "model.safetensors"), load_file(sharded / "model.safetensors")
+    assert a.keys() == b.keys()
+    for name in a:
+        assert torch.allclose(a[name], b[name], atol=1e-5), name
+    # the saved model is an ordinary folder, loadable without any process group
+    model = ViVLAForActionPrediction.from_pretrained(sharded)
+    assert model.action_decoder.query.shape[-1] == model.config.action_decoder_hidden
 
 
 def test_learning_rate_warms_up_then_decays_to_its_floor():

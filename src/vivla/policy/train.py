@@ -5,7 +5,7 @@
 adapters and the action decoder (fully) on the target robot's seen pairs. Both
 run through ``accelerate`` (multi-process capable: each process takes its share
 of every batch, accumulated over micro-batches when ``micro_batch_size`` is set,
-and DDP averages the gradients), draw batch k as a pure function of
+and DDP averages the gradients, or FSDP2 shards the model with ``sharding: fsdp``), draw batch k as a pure function of
 (seed, k), checkpoint every ``checkpoint_every`` steps (safetensors: model,
 optimizer, step) and resume from the last checkpoint with the same next loss.
 Outputs are ``save_pretrained`` folders with the tokenizer beside the weights;
@@ -16,6 +16,7 @@ post-training writes both the adapter (``adapter/``) and the merged model
 from __future__ import annotations
 
 import json
+import logging
 import math
 import shutil
 import time
@@ -38,8 +39,11 @@ from vivla.models.vivla import (
 from vivla.models.vivla.modeling_vivla import loss_target_counts
 from vivla.models.vivla.vocabulary import build_tiny_tokenizer
 from vivla.policy.data import PairDataset, SampleMix, step_rng
-from vivla.training.checkpoint import load_training_state, save_training_state
+from vivla.training.checkpoint import load_training_state, read_training_state, save_training_state
 from vivla.training.loop import run_steps
+from vivla.training.sharding import full_model_state, full_optimizer_state, load_full_state, shard
+
+log = logging.getLogger(__name__)
 
 LORA_DIR = "adapter"
 MERGED_DIR = "merged"
@@ -152,8 +156,17 @@ class PolicyTrainer:
             # not reentrant: LoRA leaves the inputs of a checkpointed layer without grad
             core_model = model.base_model.model if hasattr(model, "peft_config") else model
             core_model.activation_checkpointing_enable({"use_reentrant": False})
-        opt = torch.optim.AdamW(parameter_groups(model, train), weight_decay=train.weight_decay)
-        self.ddp, self.opt = self.accelerator.prepare(model, opt)
+        # one process has nothing to shard over
+        self.sharded = train.sharding == "fsdp" and self.accelerator.num_processes > 1
+        if self.sharded:
+            groups = shard(model)         # before the optimizer: it holds the shards
+            log.info("model sharded over %d processes (FSDP2): %d block groups and the root",
+                     self.accelerator.num_processes, groups)
+            opt = torch.optim.AdamW(parameter_groups(model, train), weight_decay=train.weight_decay)
+            self.ddp, self.opt = model, self.accelerator.prepare(opt)
+        else:
+            opt = torch.optim.AdamW(parameter_groups(model, train), weight_decay=train.weight_decay)
+            self.ddp, self.opt = self.accelerator.prepare(model, opt)
         self.model = self.accelerator.unwrap_model(self.ddp)
         self.builder, self.data, self.mix, self.train, self.seed = builder, data, mix, train, seed
         self.fingerprint = fingerprint
@@ -227,14 +240,26 @@ class PolicyTrainer:
         logged["step_seconds"] = time.perf_counter() - t0
         return logged
 
+    def model_state(self) -> dict[str, torch.Tensor] | None:
+        """A sharded model's whole state (every process must call it); None unsharded."""
+        return full_model_state(self.ddp) if self.sharded else None
+
     def save(self, folder: Path) -> None:
+        model_state = self.model_state()
+        optim = {"adamw": full_optimizer_state(self.ddp, self.opt.optimizer)} if self.sharded else None
         if self.accelerator.is_main_process:
-            save_training_state(folder, self.model, {"adamw": self.opt}, self.step, self.fingerprint)
+            save_training_state(folder, self.model, {"adamw": self.opt}, self.step, self.fingerprint,
+                                model_state=model_state, optimizer_states=optim)
         self.accelerator.wait_for_everyone()
 
     def load(self, folder: Path) -> None:
-        self.step, _, _ = load_training_state(folder, self.model, {"adamw": self.opt},
-                                              self.fingerprint)
+        if not self.sharded:
+            self.step, _, _ = load_training_state(folder, self.model, {"adamw": self.opt},
+                                                  self.fingerprint)
+            return
+        self.step, model_state, optim, _, _ = read_training_state(folder, ["adamw"],
+                                                                  self.fingerprint)
+        load_full_state(self.ddp, self.opt.optimizer, model_state, optim["adamw"])
 
 
 def train_loop(name: str, trainer: PolicyTrainer, ckpt: Path, tracker=None) -> dict[str, Any]:
@@ -283,9 +308,10 @@ def run_pretrain(params: Params, root: Path, tracker=None) -> dict[str, Any]:
                     "train_agent_episodes": len(data.agent_episodes()), "parameters": sum(p.numel() for p in model.parameters()),
                     "agent_embodiments": sorted(data.pairs.agent_embodiment.unique()),
                     "expert_embodiments": sorted(data.pairs.expert_embodiment.unique())})
+    state = trainer.model_state()
     if trainer.accelerator.is_main_process:
         with atomic_directory(out) as tmp:
-            trainer.model.save_pretrained(tmp)
+            trainer.model.save_pretrained(tmp, state_dict=state)
             tokenizer.save_pretrained(tmp)
             _write_info(tmp, summary)
         ckpt = out.parent / f".{out.name}.checkpoint"

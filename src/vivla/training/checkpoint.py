@@ -26,8 +26,7 @@ class CheckpointError(ValueError):
     """A checkpoint that does not belong to this run or is incomplete."""
 
 
-def _optimizer_tensors(name: str, opt: torch.optim.Optimizer) -> tuple[dict, dict]:
-    sd = opt.state_dict()
+def _optimizer_tensors(name: str, sd: dict[str, Any]) -> tuple[dict, dict]:
     tensors, scalars = {}, {}
     for pid, state in sd["state"].items():
         for key, value in state.items():
@@ -41,12 +40,19 @@ def _optimizer_tensors(name: str, opt: torch.optim.Optimizer) -> tuple[dict, dic
 def save_training_state(folder: str | Path, model: torch.nn.Module,
                         optimizers: dict[str, torch.optim.Optimizer], step: int,
                         fingerprint: str, extra: dict[str, torch.Tensor] | None = None,
-                        meta: dict[str, Any] | None = None) -> Path:
+                        meta: dict[str, Any] | None = None,
+                        model_state: dict[str, torch.Tensor] | None = None,
+                        optimizer_states: dict[str, dict[str, Any]] | None = None) -> Path:
+    """``model_state`` / ``optimizer_states``: states gathered beforehand (a sharded model's,
+    `vivla.training.sharding`); by default the model's and optimizers' own."""
     folder = Path(folder)
-    state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    if model_state is None:
+        model_state = model.state_dict()
+    state = {k: v.detach().cpu().contiguous() for k, v in model_state.items()}
+    optimizer_states = optimizer_states or {name: opt.state_dict() for name, opt in optimizers.items()}
     optim_tensors, optim_meta = {}, {}
-    for name, opt in optimizers.items():
-        t, m = _optimizer_tensors(name, opt)
+    for name, sd in optimizer_states.items():
+        t, m = _optimizer_tensors(name, sd)
         optim_tensors.update(t)
         optim_meta[name] = m
     with atomic_directory(folder) as tmp:
@@ -60,10 +66,10 @@ def save_training_state(folder: str | Path, model: torch.nn.Module,
     return folder
 
 
-def load_training_state(folder: str | Path, model: torch.nn.Module,
-                        optimizers: dict[str, torch.optim.Optimizer],
-                        fingerprint: str) -> tuple[int, dict[str, torch.Tensor], dict[str, Any]]:
-    """Restore model and optimizers in place; returns (step, extra tensors, meta)."""
+def read_training_state(folder: str | Path, optimizer_names: list[str], fingerprint: str
+                        ) -> tuple[int, dict[str, torch.Tensor], dict[str, dict[str, Any]],
+                                   dict[str, torch.Tensor], dict[str, Any]]:
+    """(step, model state, optimizer states in ``state_dict()`` layout, extra tensors, meta)."""
     folder = Path(folder)
     path = folder / STATE_FILE
     try:
@@ -73,9 +79,9 @@ def load_training_state(folder: str | Path, model: torch.nn.Module,
     if state.get("fingerprint") != fingerprint:
         raise CheckpointError(f"{folder}: made by another configuration (fingerprint "
                               f"{state.get('fingerprint')!r}, this run {fingerprint!r})")
-    model.load_state_dict(load_file(folder / "model.safetensors"))
     tensors = load_file(folder / "optim.safetensors")
-    for name, opt in optimizers.items():
+    optimizers = {}
+    for name in optimizer_names:
         if name not in state["optimizers"]:
             raise CheckpointError(f"{path}: no state for optimizer '{name}'")
         m = state["optimizers"][name]
@@ -87,5 +93,18 @@ def load_training_state(folder: str | Path, model: torch.nn.Module,
         for key, value in m["scalars"].items():
             pid, field = key.split(".", 1)
             per_param.setdefault(int(pid), {})[field] = value
-        opt.load_state_dict({"state": per_param, "param_groups": m["param_groups"]})
-    return int(state["step"]), load_file(folder / "extra.safetensors"), state.get("meta", {})
+        optimizers[name] = {"state": per_param, "param_groups": m["param_groups"]}
+    return (int(state["step"]), load_file(folder / "model.safetensors"), optimizers,
+            load_file(folder / "extra.safetensors"), state.get("meta", {}))
+
+
+def load_training_state(folder: str | Path, model: torch.nn.Module,
+                        optimizers: dict[str, torch.optim.Optimizer],
+                        fingerprint: str) -> tuple[int, dict[str, torch.Tensor], dict[str, Any]]:
+    """Restore model and optimizers in place; returns (step, extra tensors, meta)."""
+    step, model_state, optimizer_states, extra, meta = read_training_state(
+        folder, list(optimizers), fingerprint)
+    model.load_state_dict(model_state)
+    for name, opt in optimizers.items():
+        opt.load_state_dict(optimizer_states[name])
+    return step, extra, meta

@@ -263,7 +263,9 @@ class ViVLAForActionPrediction(PreTrainedModel):
             m = action_mask[rows]
             out["action_l1"] = (err * m).sum() / m.sum()
         else:
-            out["action_l1"] = zero
+            # No action target here: the decoder still takes part, with a zero gradient, so
+            # every process of a sharded job reduces the same parameters (FSDP needs it).
+            out["action_l1"] = zero + 0.0 * sum(p.sum() for p in self.action_decoder.parameters())
         out["loss"] = (c.code_loss_weight * out["code_loss"]
                        + c.structure_loss_weight * out["structure_loss"]
                        + c.action_loss_weight * out["action_l1"])
