@@ -242,17 +242,20 @@ def run_policy(args) -> dict:
         trainer = PolicyTrainer(net, builder, data, mix, train, params.policy.seed, "bench")
         with FlopCounterMode(display=False) as counter:
             trainer.train_step()                  # batch 0, its FLOPs counted
-        times = []
+        times, data_times = [], []
         for _ in range(args.steps):
             trainer.step = 0                      # batch 0 again: the step timed is the one counted
             sync(args.device)
             t = time.perf_counter()
-            trainer.train_step()
+            logged = trainer.train_step()
             sync(args.device)
-            times.append(time.perf_counter() - t)
+            # building the batch (data_workers 0 here) is not the model's step
+            data_times.append(logged["data_wait_seconds"])
+            times.append(time.perf_counter() - t - data_times[-1])
         seconds = float(np.median(times))
         trainable = sum(p.numel() for p in net.parameters() if p.requires_grad)
-        result.update(step_seconds=seconds, micro_batch=args.micro_batch,
+        result.update(step_seconds=seconds, batch_building_seconds=float(np.median(data_times)),
+                      micro_batch=args.micro_batch,
                       samples_per_second=args.micro_batch / seconds,
                       gradient_checkpointing=train.gradient_checkpointing,
                       trainable_parameters_M=trainable / 1e6)

@@ -189,8 +189,10 @@ def test_two_process_pretrain_sharded_or_not_trains_the_same_model(policy_projec
 
     from vivla.models.vivla import ViVLAForActionPrediction
 
-    replicated = _two_process_pretrain(policy_project, tmp_path, "ddp")
-    sharded = _two_process_pretrain(policy_project, tmp_path, "fsdp", sharding="fsdp")
+    # micro-batches of one: gradients accumulate, and are reduced on the last one only
+    replicated = _two_process_pretrain(policy_project, tmp_path, "ddp", micro_batch_size=1)
+    sharded = _two_process_pretrain(policy_project, tmp_path, "fsdp", sharding="fsdp",
+                                    micro_batch_size=1)
     a, b = load_file(replicated / "model.safetensors"), load_file(sharded / "model.safetensors")
     assert a.keys() == b.keys()
     for name in a:

@@ -159,6 +159,11 @@ class PolicyTrainer:
         # one process has nothing to shard over
         self.sharded = train.sharding == "fsdp" and self.accelerator.num_processes > 1
         if self.sharded:
+            n = self.accelerator.num_processes
+            if train.batch_size % n:
+                # FSDP gathers and reduces at every micro-batch: each process must run as many
+                raise ValueError(f"sharding: batch_size {train.batch_size} must be a multiple of "
+                                 f"the {n} processes")
             groups = shard(model)         # before the optimizer: it holds the shards
             log.info("model sharded over %d processes (FSDP2): %d block groups and the root",
                      self.accelerator.num_processes, groups)
@@ -174,7 +179,7 @@ class PolicyTrainer:
         self._loader, self._loader_step = None, -1
         core = self.model.base_model.model if hasattr(self.model, "peft_config") else self.model
         self.core: ViVLAForActionPrediction = core
-        self.stats = (core.action_mean.cpu().numpy(), core.action_std.cpu().numpy())
+        self.stats = (core.action_mean.float().cpu().numpy(), core.action_std.float().cpu().numpy())
 
     def batches(self) -> StepBatches:
         """This process's items of every batch (item j goes to process j mod world size)."""
@@ -216,9 +221,13 @@ class PolicyTrainer:
         self.opt.zero_grad(set_to_none=True)
         logged: dict[str, float] = {}
         for i, (chunk, count) in enumerate(zip(chunks, counts, strict=True)):
-            # DDP all-reduces on the last micro-batch's backward only.
-            sync = (nullcontext() if i == len(chunks) - 1
-                    else self.accelerator.no_sync(self.ddp))
+            # DDP all-reduces (FSDP reduce-scatters) on the last micro-batch's backward only.
+            last = i == len(chunks) - 1
+            if self.sharded:
+                self.ddp.set_requires_gradient_sync(last)
+                sync = nullcontext()
+            else:
+                sync = nullcontext() if last else self.accelerator.no_sync(self.ddp)
             with sync:
                 with self.accelerator.autocast():
                     out = self.ddp(**chunk)

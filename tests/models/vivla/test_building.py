@@ -45,8 +45,11 @@ def test_a_pretrained_folder_gives_its_weights_processor_and_chat_template(tmp_p
     monkeypatch.setattr(Qwen2_5_VLForConditionalGeneration, "__init__",
                         lambda self, *a, **k: (built.append(1), init(self, *a, **k))[1])
     tokenizer = load_tokenizer(tmp_path / "qwen")
+    pretrained.to(torch.bfloat16).save_pretrained(tmp_path / "qwen")   # as a Hub copy is saved
+    pretrained.float()
     model = build_policy(tiny_config(backbone=None), tokenizer, tmp_path / "qwen").eval()
     assert len(built) == 1                        # loaded once, never a random one first
+    assert {p.dtype for p in model.parameters()} == {torch.float32}   # training's weights
 
     theirs, ours = pretrained.state_dict(), model.backbone.state_dict()
     assert theirs.keys() == ours.keys()
@@ -81,6 +84,7 @@ def test_bf16_backbone_runs_the_forward_pass(tmp_path):
     model = build_policy(tiny_config(backbone=None), tokenizer, tmp_path / "qwen",
                          dtype=torch.bfloat16).eval()
     assert {p.dtype for p in model.parameters()} == {torch.bfloat16}
+    assert model.action_mean.dtype == model.state_std.dtype == torch.float32
     builder = SequenceBuilder(model.config, tokenizer)
     out = model(**collate([builder.encode(make_sample(model.config, "full"))], model.token_ids.pad))
     assert torch.isfinite(out["loss"]) and out["action_l1"] > 0

@@ -24,7 +24,7 @@ def build_policy(config: ViVLAConfig, tokenizer: PreTrainedTokenizerBase,
     """A fresh policy: ViVLA's tokens added to ``tokenizer``, embeddings sized to it.
 
     With ``backbone_path`` the Qwen2.5-VL weights come from that folder (never a
-    download; in ``dtype``, the saved one by default) and ``config.backbone`` and the
+    download; in ``dtype``, float32 by default) and ``config.backbone`` and the
     image normalisation are replaced by the folder's; otherwise the backbone is a random
     model of ``config.backbone`` (the tiny scale).
     """
@@ -38,8 +38,9 @@ def build_policy(config: ViVLAConfig, tokenizer: PreTrainedTokenizerBase,
     special = {"image_token_id": ids.image_pad, "video_token_id": ids.video_pad,
                "vision_start_token_id": ids.vision_start, "vision_end_token_id": ids.vision_end}
     if backbone_path is not None:
+        # float32 unless asked: training keeps float32 weights (a Hub copy is saved in bf16)
         backbone = Qwen2_5_VLForConditionalGeneration.from_pretrained(
-            backbone_path, local_files_only=True, dtype=dtype)
+            backbone_path, local_files_only=True, dtype=dtype or torch.float32)
         _check_pretrained(Path(backbone_path), backbone.config, special)
         # Grow only: the pretrained rows (and a checkpoint's padding) stay where they are.
         if vocab > backbone.get_input_embeddings().num_embeddings:
@@ -47,15 +48,24 @@ def build_policy(config: ViVLAConfig, tokenizer: PreTrainedTokenizerBase,
         settings = image_processor_settings(backbone_path)
         config.image_mean, config.image_std = settings["image_mean"], settings["image_std"]
         config.backbone = backbone.config.to_dict()
-        model = ViVLAForActionPrediction(config, backbone)
-        return model if dtype is None else model.to(dtype)
+        return _cast(ViVLAForActionPrediction(config, backbone), dtype)
     backbone_cfg = copy.deepcopy(config.backbone)
     text = backbone_cfg.setdefault("text_config", {})
     text.update(vocab_size=vocab, bos_token_id=ids.pad, eos_token_id=ids.im_end, pad_token_id=ids.pad)
     backbone_cfg.update(special)
     config.backbone = backbone_cfg
-    model = ViVLAForActionPrediction(config)
-    return model if dtype is None else model.to(dtype)
+    return _cast(ViVLAForActionPrediction(config), dtype)
+
+
+def _cast(model: ViVLAForActionPrediction, dtype: torch.dtype | None) -> ViVLAForActionPrediction:
+    """Weights in ``dtype``; the normalisation statistics stay float32 (actions are
+    de-normalised with them, and numpy has no bfloat16)."""
+    if dtype is None:
+        return model
+    model.to(dtype)
+    for name in ("action_mean", "action_std", "state_mean", "state_std"):
+        setattr(model, name, getattr(model, name).float())
+    return model
 
 
 def _check_pretrained(folder: Path, backbone_config, special: dict[str, int]) -> None:
