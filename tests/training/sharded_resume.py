@@ -1,8 +1,11 @@
 """Run by tests/training/test_sharding.py under torchrun (two processes): train a sharded
 tiny policy one step, save a checkpoint, go on two steps; then a fresh sharded model (another
-init) loads the checkpoint and takes the same two steps. Prints both runs' losses."""
+init) loads the checkpoint and takes the same two steps. Each process writes both runs'
+losses to losses-<rank>.json beside the checkpoint (two processes share one stdout)."""
 
+import json
 import sys
+from pathlib import Path
 
 import torch
 from accelerate import Accelerator
@@ -44,4 +47,5 @@ model, opt, builder = fresh(seed=1)
 _, model_state, optim_states, _, _ = read_training_state(sys.argv[1], ["adamw"], "test")
 load_full_state(model, opt, model_state, optim_states["adamw"])
 resumed = [step(model, opt, builder, k) for k in (1, 2)]
-print("LOSSES", acc.process_index, *uninterrupted, *resumed, flush=True)
+out = Path(sys.argv[1]).parent / f"losses-{acc.process_index}.json"
+out.write_text(json.dumps({"uninterrupted": uninterrupted, "resumed": resumed}))

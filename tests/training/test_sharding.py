@@ -1,5 +1,6 @@
 """Sharded training (torch FSDP2 over gloo, two CPU processes): a checkpoint resumes exactly."""
 
+import json
 import os
 import socket
 import subprocess
@@ -24,12 +25,10 @@ def test_a_sharded_checkpoint_resumes_with_the_same_losses(tmp_path):
            str(_free_port()), str(ROOT / "tests/training/sharded_resume.py"), str(tmp_path / "ckpt")]
     r = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
-    lines = [line.split()[1:] for line in r.stdout.splitlines() if line.startswith("LOSSES")]
-    assert sorted(int(line[0]) for line in lines) == [0, 1]
-    for line in lines:
-        uninterrupted, resumed = [float(x) for x in line[1:3]], [float(x) for x in line[3:5]]
+    for rank in (0, 1):
+        losses = json.loads((tmp_path / f"losses-{rank}.json").read_text())
         # the second loss follows an update from the restored optimizer moments
-        assert resumed == pytest.approx(uninterrupted, abs=1e-5)
+        assert losses["resumed"] == pytest.approx(losses["uninterrupted"], abs=1e-5)
     # the checkpoint holds whole tensors, as an unsharded run writes them
     from safetensors.torch import load_file
 
