@@ -6,8 +6,9 @@ adapters and the action decoder (fully) on the target robot's seen pairs. Both
 run through ``accelerate`` (multi-process capable: each process takes its share
 of every batch, accumulated over micro-batches when ``micro_batch_size`` is set,
 and DDP averages the gradients, or FSDP2 shards the model with ``sharding: fsdp``),
-draw batch k as a pure function of (seed, k), checkpoint every ``checkpoint_every`` steps (safetensors: model,
-optimizer, step) and resume from the last checkpoint with the same next loss.
+draw batch k as a pure function of (seed, k), checkpoint every ``checkpoint_every``
+steps (safetensors: model, optimizer, step) and resume from the last checkpoint with
+the same next loss.
 Outputs are ``save_pretrained`` folders with the tokenizer beside the weights;
 post-training writes both the adapter (``adapter/``) and the merged model
 (``merged/``).
