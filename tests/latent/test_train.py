@@ -1,6 +1,7 @@
 """Stage lat_train: resume equals an uninterrupted run; variants train on seen episodes only."""
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -103,7 +104,7 @@ def test_lat_train_stage_trains_every_variant(square_project):
         model = LatentActionTokenizer.from_pretrained(folder)
         assert model.config.cycle == (name == "a3c")
         assert json.loads((folder / "training.json").read_text())["steps"] == 6
-        assert not (square_project / "models/lat" / f".{name}.checkpoint").exists()
+        assert not (square_project / "models" / f".lat.{name}.checkpoint").exists()
 
 
 def test_interrupted_stage_resumes_from_its_last_checkpoint(square_project, monkeypatch):
@@ -118,8 +119,10 @@ def test_interrupted_stage_resumes_from_its_last_checkpoint(square_project, monk
     monkeypatch.setattr(TokenizerTrainer, "train_step", dies_at_step_4)
     with pytest.raises(KeyboardInterrupt):
         run_lat_train(params, square_project)
-    assert (square_project / "models/lat_resume/.a3c.checkpoint/state.json").exists()
+    assert (square_project / "models/.lat_resume.a3c.checkpoint/state.json").exists()
     assert not (square_project / "models/lat_resume/a3c").exists()
+    # DVC deletes a stage's outputs before it reruns it: the checkpoint must survive that
+    shutil.rmtree(square_project / "models/lat_resume", ignore_errors=True)
     monkeypatch.setattr(TokenizerTrainer, "train_step", real_step)
     metrics = run_lat_train(params, square_project)
     assert metrics["variants"]["a3c"]["resumed_from_step"] == 3

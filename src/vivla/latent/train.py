@@ -25,7 +25,7 @@ from vivla.latent.data import FramePairs, episode_table, split_tables, step_batc
 from vivla.models.latent_action import LatentActionConfig, LatentActionTokenizer
 from vivla.models.latent_action.buffer import LatentActionBuffer
 from vivla.models.latent_action.objective import codebook_usage, discriminator_loss, generator_step
-from vivla.training.checkpoint import load_training_state, save_training_state
+from vivla.training.checkpoint import checkpoint_folder, load_training_state, save_training_state
 from vivla.training.loop import run_steps
 
 
@@ -117,8 +117,10 @@ class TokenizerTrainer:
 
 
 def train_variant(name: str, config: LatentActionConfig, lat: LatParams, data: FramePairs,
-                  out_dir: Path, tracker=None) -> dict[str, Any]:
-    ckpt = out_dir.parent / f".{out_dir.name}.checkpoint"
+                  output: Path, tracker=None) -> dict[str, Any]:
+    """Train variant ``name`` into ``output / name``; ``output`` is the stage's DVC output."""
+    out_dir = output / name
+    ckpt = checkpoint_folder(output, name)
     trainer = TokenizerTrainer(config, lat)
     run = run_steps(
         f"lat_train[{name}]", trainer,
@@ -152,6 +154,6 @@ def run_lat_train(params: Params, root: Path, tracker=None) -> dict[str, Any]:
                .to_dict(), "variants": {}}
     for name in lat.variants:
         results["variants"][name] = train_variant(name, variant_config(lat, name), lat, data,
-                                                  root / lat.output / name, tracker)
+                                                  root / lat.output, tracker)
     write_json_atomic(root / lat.output / "train_summary.json", results)
     return results

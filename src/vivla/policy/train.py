@@ -40,7 +40,12 @@ from vivla.models.vivla import (
 from vivla.models.vivla.modeling_vivla import loss_target_counts
 from vivla.models.vivla.vocabulary import build_tiny_tokenizer
 from vivla.policy.data import PairDataset, SampleMix, step_rng
-from vivla.training.checkpoint import load_training_state, read_training_state, save_training_state
+from vivla.training.checkpoint import (
+    checkpoint_folder,
+    load_training_state,
+    read_training_state,
+    save_training_state,
+)
 from vivla.training.loop import run_steps
 from vivla.training.sharding import full_model_state, full_optimizer_state, load_full_state, shard
 
@@ -313,7 +318,7 @@ def run_pretrain(params: Params, root: Path, tracker=None) -> dict[str, Any]:
     mix = SampleMix(**policy.mix.model_dump())
     fp = _fingerprint("pretrain", model.config, policy, policy.pretrain)
     trainer = PolicyTrainer(model, builder, data, mix, policy.pretrain, policy.seed, fp)
-    summary = train_loop("pretrain", trainer, out.parent / f".{out.name}.checkpoint", tracker)
+    summary = train_loop("pretrain", trainer, checkpoint_folder(out), tracker)
     summary.update({"train_pairs": len(data), "train_data": data.description,
                     "train_agent_episodes": len(data.agent_episodes()), "parameters": sum(p.numel() for p in model.parameters()),
                     "agent_embodiments": sorted(data.pairs.agent_embodiment.unique()),
@@ -324,7 +329,7 @@ def run_pretrain(params: Params, root: Path, tracker=None) -> dict[str, Any]:
             trainer.model.save_pretrained(tmp, state_dict=state)
             tokenizer.save_pretrained(tmp)
             _write_info(tmp, summary)
-        ckpt = out.parent / f".{out.name}.checkpoint"
+        ckpt = checkpoint_folder(out)
         if ckpt.exists():
             shutil.rmtree(ckpt)
     return summary
@@ -363,7 +368,7 @@ def run_posttrain(params: Params, root: Path, tracker=None) -> dict[str, Any]:
     fp = _fingerprint("posttrain", model.config, policy, post,
                       {"source": str(source), "source_run": made_by})
     trainer = PolicyTrainer(peft_model, builder, data, mix, post, policy.seed + 1, fp)
-    summary = train_loop("posttrain", trainer, out.parent / f".{out.name}.checkpoint", tracker)
+    summary = train_loop("posttrain", trainer, checkpoint_folder(out), tracker)
     trainable = sum(p.numel() for p in peft_model.parameters() if p.requires_grad)
     summary.update({"train_pairs": len(data), "train_data": data.description,
                     "train_agent_episodes": len(data.agent_episodes()), "robot": post.robot, "trainable_parameters": trainable,
@@ -376,7 +381,7 @@ def run_posttrain(params: Params, root: Path, tracker=None) -> dict[str, Any]:
             for sub in (LORA_DIR, MERGED_DIR):
                 tokenizer.save_pretrained(tmp / sub)
             _write_info(tmp, summary)
-        ckpt = out.parent / f".{out.name}.checkpoint"
+        ckpt = checkpoint_folder(out)
         if ckpt.exists():
             shutil.rmtree(ckpt)
     return summary

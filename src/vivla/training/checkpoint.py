@@ -22,6 +22,16 @@ from vivla.atomic import atomic_directory
 STATE_FILE = "state.json"
 
 
+def checkpoint_folder(output: str | Path, part: str = "") -> Path:
+    """Where the training state of the stage output ``output`` (or of its ``part``) lives.
+
+    Beside the output, never inside it: DVC deletes a stage's outputs before it reruns the
+    stage, and a checkpoint inside one would be lost with the run it should resume.
+    """
+    output = Path(output)
+    return output.parent / f".{output.name}{'.' + part if part else ''}.checkpoint"
+
+
 class CheckpointError(ValueError):
     """A checkpoint that does not belong to this run or is incomplete."""
 
