@@ -121,7 +121,7 @@ def stage_tables(repo_dir: str | os.PathLike, stage: str) -> list[Path]:
     return [p for p in outs if p.suffix == ".md" and p.is_file()]
 
 
-def _not_a_timeout(task, task_run, state) -> bool:
+def not_a_timeout(task, task_run, state) -> bool:
     """Retry a failed stage, but not one that ran out of time (it would only run out again)."""
     try:
         state.result()
@@ -148,18 +148,15 @@ def _stop(proc: subprocess.Popen, grace_s: float = 30.0) -> None:
             continue
 
 
-@task(retries=1, retry_delay_seconds=5, retry_condition_fn=_not_a_timeout,
-      task_run_name="dvc-repro-{stage}")
-def run_dvc_stage(stage: str, repo_dir: str, force: bool = False,
-                  timeout_s: float | None = None) -> str:
-    """``dvc repro --single-item stage``; stopped (with its children) after ``timeout_s``
-    or when the flow run stops."""
+def run_logged(cmd: list[str], cwd: str, what: str, timeout_s: float | None = None,
+               env: dict[str, str] | None = None) -> None:
+    """Run ``cmd``, its output to the Prefect log line by line; stopped (with its children)
+    after ``timeout_s`` or when the flow run stops. Raises if it failed or timed out."""
     logger = get_run_logger()
-    cmd = ["dvc", "repro", "--single-item", stage] + (["--force"] if force else [])
-    logger.info("%s (in %s)", " ".join(cmd), repo_dir)
+    logger.info("%s (in %s)", " ".join(cmd), cwd)
     # Its own session: a timeout stops dvc and every process it started, nothing else.
-    proc = subprocess.Popen(cmd, cwd=repo_dir, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, start_new_session=True)
+    proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            start_new_session=True, env=env)
     assert proc.stdout is not None
     timed_out = threading.Event()
 
@@ -178,12 +175,22 @@ def run_dvc_stage(stage: str, repo_dir: str, force: bool = False,
     finally:
         if timer is not None:
             timer.cancel()
-        _stop(proc)  # an interrupted or cancelled flow leaves no stage running
+        _stop(proc)  # an interrupted or cancelled flow leaves nothing running
         proc.stdout.close()
     if timed_out.is_set():
-        raise TimeoutError(f"stage {stage!r} ran past its {timeout_s:g} s timeout and was stopped")
+        raise TimeoutError(f"{what} ran past its {timeout_s:g} s timeout and was stopped")
     if code != 0:
-        raise RuntimeError(f"stage {stage!r} failed: {' '.join(cmd)} exited {code}")
+        raise RuntimeError(f"{what} failed: {' '.join(cmd)} exited {code}")
+
+
+@task(retries=1, retry_delay_seconds=5, retry_condition_fn=not_a_timeout,
+      task_run_name="dvc-repro-{stage}")
+def run_dvc_stage(stage: str, repo_dir: str, force: bool = False,
+                  timeout_s: float | None = None) -> str:
+    """``dvc repro --single-item stage``, then its report as a Prefect artifact."""
+    logger = get_run_logger()
+    cmd = ["dvc", "repro", "--single-item", stage] + (["--force"] if force else [])
+    run_logged(cmd, repo_dir, f"stage {stage!r}", timeout_s)
     try:
         create_markdown_artifact(key=f"{stage.replace('_', '-')}-report",
                                  markdown=stage_report(repo_dir, stage),

@@ -35,6 +35,28 @@ def test_stage_run_is_named_tagged_and_logs(tmp_path, params, monkeypatch):
     assert exp.artifact_location == (tmp_path / "art").resolve().as_uri()
 
 
+def test_a_stage_run_nests_under_the_run_its_caller_names(tmp_path, params, monkeypatch):
+    from vivla.tracking import PARENT_RUN_ENV, RUN_TAGS_ENV
+
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    (tmp_path / "runs").mkdir()
+    client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/runs/mlruns.db")
+    exp_id = client.create_experiment("test-exp", artifact_location=(tmp_path / "art").as_uri())
+    parent = client.create_run(exp_id, tags={"vivla.sweep": "masking"}).info.run_id
+    monkeypatch.setenv(PARENT_RUN_ENV, parent)
+    monkeypatch.setenv(RUN_TAGS_ENV, '{"vivla.sweep": "masking", "vivla.variant": "none"}')
+    with stage_run("demos", params, params.demos, tmp_path):
+        run_id = mlflow.active_run().info.run_id
+    tags = client.get_run(run_id).data.tags
+    assert tags["mlflow.parentRunId"] == parent
+    assert (tags["vivla.sweep"], tags["vivla.variant"], tags["vivla.stage"]) == (
+        "masking", "none", "demos")
+    monkeypatch.setenv(RUN_TAGS_ENV, "[1, 2]")
+    with pytest.raises(ValueError, match=f"{RUN_TAGS_ENV}.*not a JSON object"):
+        with stage_run("demos", params, params.demos, tmp_path):
+            pass
+
+
 def test_disabled_tracking_does_nothing(tmp_path):
     params = parse_params({"tracking": {"enabled": False}})
     with stage_run("demos", params, params.demos, tmp_path) as run:

@@ -11,6 +11,7 @@ compare them (ablations are runs of one stage with different hashes).
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import os
 import re
@@ -41,6 +42,40 @@ def resolve_tracking_uri(tracking: TrackingParams, root: Path) -> str:
 
 def artifact_location(tracking: TrackingParams, root: Path) -> str:
     return (root / tracking.artifact_dir).resolve().as_uri()
+
+
+# Set by a caller that runs stages as part of something larger (flows/ablations.py: a DVC
+# experiment per variant): the stage's run is nested under that run and carries its tags.
+PARENT_RUN_ENV = "VIVLA_MLFLOW_PARENT_RUN_ID"
+RUN_TAGS_ENV = "VIVLA_MLFLOW_TAGS"
+
+
+def use_experiment(tracking: TrackingParams, root: Path) -> str:
+    """Point MLflow at the project's store and experiment (created with the project's
+    artifact folder if new); returns the tracking URI."""
+    import mlflow
+
+    uri = resolve_tracking_uri(tracking, root)
+    _SET_HERE.add(uri)
+    mlflow.set_tracking_uri(uri)
+    if mlflow.get_experiment_by_name(tracking.experiment) is None:
+        mlflow.create_experiment(tracking.experiment,
+                                 artifact_location=artifact_location(tracking, root))
+    mlflow.set_experiment(tracking.experiment)
+    return uri
+
+
+def inherited_tags() -> dict[str, str]:
+    """Tags a caller asked every stage run to carry (``RUN_TAGS_ENV``, a JSON object) and
+    its parent run (``PARENT_RUN_ENV``)."""
+    raw = os.environ.get(RUN_TAGS_ENV)
+    try:
+        tags = {str(k): str(v) for k, v in json.loads(raw).items()} if raw else {}
+    except (ValueError, AttributeError):
+        raise ValueError(f"environment variable {RUN_TAGS_ENV}={raw!r}: not a JSON object") from None
+    if parent := os.environ.get(PARENT_RUN_ENV):
+        tags["mlflow.parentRunId"] = parent
+    return tags
 
 
 def _git_commit(root: Path) -> str:
@@ -155,16 +190,10 @@ def stage_run(stage: str, params: Params, section: BaseModel,
     import mlflow
 
     root = Path(root).resolve()
-    uri = resolve_tracking_uri(params.tracking, root)
-    _SET_HERE.add(uri)
-    mlflow.set_tracking_uri(uri)
-    name = params.tracking.experiment
-    if mlflow.get_experiment_by_name(name) is None:
-        mlflow.create_experiment(name, artifact_location=artifact_location(params.tracking, root))
-    mlflow.set_experiment(name)
+    use_experiment(params.tracking, root)
     digest = params_hash(section)
-    tags = {"vivla.stage": stage, "vivla.params_hash": digest, "vivla.scale": params.scale,
-            "vivla.git_commit": _git_commit(root)}
+    tags = {**inherited_tags(), "vivla.stage": stage, "vivla.params_hash": digest,
+            "vivla.scale": params.scale, "vivla.git_commit": _git_commit(root)}
     with mlflow.start_run(run_name=f"{stage}-{digest}", tags=tags), _stage_log(stage, mlflow):
         logged = flatten(section.model_dump(mode="json"))
         logged.update({f"sim.{k}": v for k, v in flatten(params.sim.model_dump(mode="json")).items()})
