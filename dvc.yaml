@@ -2,7 +2,10 @@
 # come from params.yaml, and so do the output paths (${...}: DVC templating, so a
 # path is written once). A stage depends on every package folder its code imports
 # and the stage runner (cli.py, stages.py, tracking.py); tests/test_dvc_pipeline.py
-# derives the imports and checks them. Metrics files are small and committed (cache: false).
+# derives the imports and checks them. Metrics files are small and committed (cache: false);
+# every other output is cached and none persists, so DVC's run-cache can restore every
+# stage (an uncached output that is not a metric or plot turns it off for its stage), which
+# experiments and flows/ablations.py rely on.
 stages:
   demos:
     cmd: vivla demos
@@ -20,8 +23,7 @@ stages:
       - demos
     outs:
       - ${demos.output}
-      - ${demos.success_table}:
-          cache: false
+      - ${demos.success_table}
     plots:
       - ${demos.contact_sheet}
     metrics:
@@ -44,8 +46,7 @@ stages:
       - pairs
     outs:
       - ${pairs.output}
-      - ${pairs.report}:
-          cache: false
+      - ${pairs.report}
     plots:
       - ${pairs.histogram}
     metrics:
@@ -241,12 +242,11 @@ stages:
       - split
       - eval
     outs:
-      - ${eval.output}:         # one record per finished trial: kept so a rerun resumes
-          persist: true
-      - ${eval.report_dir}/videos:
-          persist: true
-      - ${eval.report_dir}/table.md:
-          cache: false
+      # The records and videos of this evaluation; the stage resumes from (and keeps every
+      # trial in) ${eval.output}.records beside them, so DVC may delete and restore these.
+      - ${eval.output}
+      - ${eval.report_dir}/videos
+      - ${eval.report_dir}/table.md
     plots:
       - ${eval.report_dir}/success.png:
           cache: false

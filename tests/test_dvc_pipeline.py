@@ -96,3 +96,18 @@ def test_output_paths_come_from_params():
     assert params["policy"]["posttrain"]["output"] in outs["posttrain"]
     assert params["eval"]["output"] in outs["eval_libero"]
     assert f"{params['lat']['report_dir']}/latent_space.png" in outs["lat_eval"]
+
+
+def test_every_stage_can_be_restored_from_the_run_cache():
+    """DVC saves no run-cache entry for a stage with a persistent output, or with an uncached
+    one that is not a metric or plot (dvc.stage.Stage.run): experiments and the ablation flow
+    would then rerun it every time."""
+    from dvc.repo import Repo
+
+    with Repo(str(ROOT)) as repo:
+        for stage in repo.index.stages:
+            uncached = [o.def_path for o in stage.outs
+                        if not o.use_cache and not (o.is_metric or o.is_plot)]
+            assert not uncached, f"stage {stage.name}: uncached outputs {uncached}"
+            assert not [o.def_path for o in stage.outs if o.persist], stage.name
+            assert stage.cmd and stage.deps and stage.outs, stage.name  # else none is saved

@@ -2,6 +2,7 @@
 
 import json
 import multiprocessing as mp
+import shutil
 
 import imageio.v3 as iio
 import pytest
@@ -90,8 +91,10 @@ def test_interrupted_evaluation_resumes_and_gives_the_same_table(tmp_path):
         run_eval_libero(params, root, policy_factory=lambda p, r, s: InterruptingPolicy(
             stop_at=3, chunk_size=p.chunk_size, seed=s))
     assert not mp.active_children()  # no worker left behind
-    done = sorted(p.stem for p in (root / "data/eval_libero/trials").glob("*.json"))
+    done = sorted(p.stem for p in (root / "data/eval_libero.records/trials").glob("*.json"))
     assert 1 <= len(done) < 3
+    assert not (root / "data/eval_libero").exists()  # the output: only a finished evaluation
+    shutil.rmtree(root / "reports/eval_libero/videos", ignore_errors=True)  # as DVC would
     resumed = run_eval_libero(params, root)
     assert resumed["trials_resumed"] == len(done) and resumed["trials_this_run"] == 3 - len(done)
     assert {k: resumed[k] for k in STABLE} == {k: full[k] for k in STABLE}

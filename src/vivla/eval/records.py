@@ -4,6 +4,11 @@ A rerun reads the records that exist and runs only the missing trials, so an
 interrupted evaluation resumes where it stopped and gives the same table. The
 records are reused only when the fingerprint (params, policy, expert table,
 protocol code) is the one they were made with; otherwise they are discarded.
+
+The stage keeps them in a working folder beside its DVC output (``records_folder``),
+never in it: DVC deletes a stage's outputs before it reruns it, and only outputs DVC
+may delete can be restored from its run-cache. The finished evaluation's records are
+then copied into the output (``TrialRecords.export``).
 """
 
 from __future__ import annotations
@@ -14,7 +19,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from vivla.atomic import write_json_atomic, write_text_atomic
+from vivla.atomic import atomic_directory, write_json_atomic, write_text_atomic
 from vivla.eval.protocol import Trial
 from vivla.eval.runner import TrialResult
 
@@ -85,8 +90,14 @@ class TrialRecord(TrialStatus):
         return d
 
 
+def records_folder(output: str | Path) -> Path:
+    """The working folder of the records of the stage output ``output`` (beside it)."""
+    output = Path(output)
+    return output.parent / f"{output.name}.records"
+
+
 class TrialRecords:
-    """The folder of trial records (``eval.output``), tied to one fingerprint."""
+    """A folder of trial records, tied to one fingerprint."""
 
     def __init__(self, root: str | Path, fingerprint: str, record_type: type = TrialRecord):
         self.root = Path(root)
@@ -113,3 +124,12 @@ class TrialRecords:
 
     def add(self, rec: TrialRecord) -> None:
         write_json_atomic(self.path(rec.key), asdict(rec))
+
+    def export(self, keys: list[str], out: str | Path) -> Path:
+        """The records of ``keys`` (and the fingerprint) as folder ``out``, swapped in whole."""
+        with atomic_directory(out) as tmp:
+            (tmp / "trials").mkdir()
+            for key in keys:
+                shutil.copy2(self.path(key), tmp / "trials" / self.path(key).name)
+            shutil.copy2(self.root / "fingerprint", tmp / "fingerprint")
+        return Path(out)

@@ -8,6 +8,7 @@ Markdown table in the paper's layout, a bar plot and rollout videos.
 from __future__ import annotations
 
 import hashlib
+import shutil
 from collections import OrderedDict
 from collections.abc import Callable
 from pathlib import Path
@@ -16,7 +17,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from vivla.atomic import write_text_atomic
+from vivla.atomic import atomic_directory, write_text_atomic
 from vivla.config import EvalPolicyParams, Params, SimParams, params_hash, sources_hash
 from vivla.data import schema
 from vivla.data.pairs import EPISODES_FILE
@@ -25,7 +26,7 @@ from vivla.data.store import EpisodeStore, StoreError
 from vivla.eval import report
 from vivla.eval.policies import make_policy, policy_fingerprint
 from vivla.eval.protocol import Trial, load_expert_table, max_steps_for, plan_trials
-from vivla.eval.records import TrialRecord, TrialRecords
+from vivla.eval.records import TrialRecord, TrialRecords, records_folder
 from vivla.eval.runner import TrialResult, TrialRunner
 from vivla.sim.env import SUITE_MAX_STEPS, EnvSpec
 
@@ -122,11 +123,13 @@ def run_eval_libero(params: Params, root: Path, tracker=None,
     plan = plan_trials(ev, params.split, load_expert_table(experts_file))
     if not plan.trials:
         raise EvalError("eval: no trials planned (check eval.suites / eval.tasks)")
-    records = TrialRecords(root / ev.output, eval_fingerprint(params, root, experts_file))
+    records = TrialRecords(records_folder(root / ev.output),
+                           eval_fingerprint(params, root, experts_file))
+    work_videos = records.root / "videos"  # beside the records; copied to report_dir at the end
     planned = {t.key for t in plan.trials}
     # A record whose rollout video went missing (e.g. its folder was cleaned) is run again.
     done = {k: r for k, r in records.load().items()
-            if k in planned and (not r.video or (root / r.video).exists())}
+            if k in planned and (not r.video or (work_videos / Path(r.video).name).exists())}
     for t in plan.skipped:
         if t.key not in done:
             done[t.key] = TrialRecord.of(t, "skipped", reason=t.skip_reason)
@@ -144,10 +147,10 @@ def run_eval_libero(params: Params, root: Path, tracker=None,
     def on_result(r: TrialResult) -> None:
         video = ""
         if r.frames is not None:  # written before the record: the record is the commit point
-            path = report.write_mp4(report_dir / "videos" / f"{r.trial.key}.mp4",
-                                    report.side_by_side(videos(r.trial), r.frames),
-                                    fps=params.sim.control_freq)
-            video = str(path.relative_to(root))
+            report.write_mp4(work_videos / f"{r.trial.key}.mp4",
+                             report.side_by_side(videos(r.trial), r.frames),
+                             fps=params.sim.control_freq)
+            video = str((report_dir / "videos" / f"{r.trial.key}.mp4").relative_to(root))
         rec = TrialRecord.of_result(r, video)
         records.add(rec)
         done[rec.key] = rec
@@ -173,6 +176,11 @@ def run_eval_libero(params: Params, root: Path, tracker=None,
         stats = runner.run(todo, on_result)
     bar.close()
 
+    records.export([t.key for t in plan.trials], root / ev.output)
+    with atomic_directory(report_dir / "videos") as tmp:
+        for rec in (done[t.key] for t in plan.trials):
+            if rec.video:
+                shutil.copy2(work_videos / Path(rec.video).name, tmp / Path(rec.video).name)
     summary = report.summarize(done[t.key] for t in plan.trials)
     label = ev.policy.kind if ev.policy.kind != "vivla" else f"ViVLA ({ev.policy.model})"
     notes = [f"policy: {label}; agent robot {ev.robot}; {ev.trials_per_task} trial(s) per task, "
