@@ -38,7 +38,8 @@ else:
     rate = {"success_rate": ok / 4, "successes": ok, "trials": 4, "wilson95": [0.1, 0.9]}
     Path("metrics").mkdir(exist_ok=True)
     Path("metrics/eval_libero.json").write_text(json.dumps(
-        {"results": {"libero_object": {"seen": {cond[0]: {"UR5e": rate}}}},
+        {"results": {"libero_object": {"seen": {cond[0]: {
+            "none" if cond == ["no_video"] else "UR5e": rate}}}},
          "success_rate": ok / 4, "tasks": {"libero_object/0": {"runs": {}}}}))
 '''
 
@@ -171,3 +172,68 @@ def test_a_failing_variant_is_recorded_and_the_others_still_run(toy_repo, monkey
         ablations(["decoding"], repo_dir=str(repo))
     table = (repo / "reports/ablations/decoding/table.md").read_text()
     assert "**failed**" in table and "| autoregressive |" in table
+
+
+SLICE = [  # one seen task, a Panda agent episode and a UR5e expert one, a few training steps
+    "demos.tasks=[0]", "demos.max_attempts_per_task=2",
+    "demos.robots=[{robot: Panda, role: agent, episodes_per_task: 1},"
+    " {robot: UR5e, role: expert, episodes_per_task: 1, first_init_state: 1}]",
+    "lat.steps=4", "lat.vq_warmup_steps=1", "lat.vq_ramp_steps=1", "lat.a3c_start_step=2",
+    "lat.a3c_ramp_steps=1", "lat.eval_pairs=8", "lat.log_every=1",
+    "policy.pretrain.steps=2", "policy.pretrain.warmup_steps=1", "policy.pretrain.log_every=1",
+    "policy.posttrain.steps=2", "policy.posttrain.warmup_steps=1", "policy.posttrain.log_every=1",
+    "eval.tasks={libero_object: [0]}", "eval.trials_per_task=1", "eval.max_steps=4",
+    "eval.videos_per_task=0", "eval.workers=1", "eval.expert_embodiments=[UR5e]",
+]
+
+
+@pytest.mark.sim
+def test_every_sweep_of_the_project_runs_end_to_end_on_a_slice(tmp_path, monkeypatch):
+    """The project's own dvc.yaml and sweeps, at a slice of the tiny scale: every variant
+    gets its row, and a second run of the flow runs no stage."""
+    import mlflow
+
+    from vivla.config import parse_params
+
+    repo = tmp_path / "project"
+    files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT,
+                           check=True, capture_output=True, text=True).stdout.split("\n")
+    for name in filter(None, files):
+        if (ROOT / name).is_file():
+            (repo / name).parent.mkdir(parents=True, exist_ok=True)
+            (repo / name).write_bytes((ROOT / name).read_bytes())
+    params = apply_overrides(yaml.safe_load((ROOT / "params.yaml").read_text()), SLICE)
+    parse_params(params, "slice")
+    (repo / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    for cmd in (["git", "init", "-q"], ["git", "add", "-A"],
+                ["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "slice"]):
+        subprocess.run(cmd, cwd=repo, check=True)
+    monkeypatch.setenv("PATH", f"{BIN}{os.pathsep}{os.environ['PATH']}")
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+
+    results = ablations(repo_dir=str(repo))
+    assert set(results) == set(params["ablations"])
+    for sweep, rows in results.items():
+        assert list(rows) == list(params["ablations"][sweep])
+        for variant, row in rows.items():
+            assert "error" not in row, (sweep, variant, row.get("error"))
+            assert row["rates"]["libero_object"]["seen"]["trials"] == 1, (sweep, variant)
+        assert (repo / f"reports/ablations/{sweep}/table.md").exists()
+
+    client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{repo}/mlruns.db")
+    exp = client.get_experiment_by_name(params["tracking"]["experiment"])
+
+    def stage_runs():
+        return {r.info.run_id for r in client.search_runs(
+            [exp.experiment_id], "tags.`vivla.stage` != ''", max_results=1000)}
+
+    first = stage_runs()
+    # the stage runs nest under their variant's run: the genie labels came from lat_label there
+    genie = client.search_runs([exp.experiment_id], "tags.`vivla.variant` = 'genie' and "
+                               "tags.`vivla.kind` = 'ablation-variant'")[0]
+    nested = client.search_runs([exp.experiment_id],
+                                f"tags.`mlflow.parentRunId` = '{genie.info.run_id}'")
+    assert {"lat_train", "lat_label", "pretrain", "posttrain", "eval_libero"} <= {
+        r.data.tags["vivla.stage"] for r in nested}
+    ablations(repo_dir=str(repo))
+    assert stage_runs() == first  # every stage of every variant came from the run-cache

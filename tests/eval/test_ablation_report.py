@@ -11,7 +11,7 @@ from vivla.eval.ablation_report import (
 
 RATE = {"success_rate": 0.5, "successes": 2, "trials": 4, "wilson95": [0.15, 0.85]}
 EVAL = {"results": {"libero_goal": {"seen": {"full": {"UR5e": RATE}},
-                                    "unseen": {"no_video": {"UR5e": RATE}}}}}
+                                    "unseen": {"no_video": {"none": RATE}}}}}
 
 
 def test_a_variant_is_judged_by_one_condition():
@@ -25,6 +25,9 @@ def test_rates_of_one_condition_and_expert_embodiment():
     rates = variant_rates(EVAL, "full", "UR5e")
     assert rates == {"libero_goal": {"seen": RATE, "unseen": None}}
     assert variant_rates(EVAL, "full", "Panda") == {"libero_goal": {"seen": None, "unseen": None}}
+    # a no_video trial shows no expert video: its runs are filed under "none"
+    assert variant_rates(EVAL, "no_video", "UR5e") == {"libero_goal": {"seen": None,
+                                                                       "unseen": RATE}}
 
 
 def test_the_table_puts_the_papers_numbers_beside_ours_and_shows_a_failure():

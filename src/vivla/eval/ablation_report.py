@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from vivla.atomic import write_json_atomic, write_text_atomic
+from vivla.eval.protocol import NO_EXPERT
 from vivla.eval.report import SPLITS, SUITE_TITLES, cell, save_png
 
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
@@ -59,7 +60,10 @@ def variant_condition(conditions: list[str]) -> str:
 
 def variant_rates(eval_metrics: dict[str, Any], condition: str, embodiment: str
                   ) -> dict[str, dict[str, dict[str, Any] | None]]:
-    """suite -> split -> the rate record (``report.rate_of``) of ``condition`` / ``embodiment``."""
+    """suite -> split -> the rate record (``report.rate_of``) of ``condition`` / ``embodiment``
+    (a no_video trial shows no expert: its runs are filed under ``NO_EXPERT``)."""
+    if condition == "no_video":
+        embodiment = NO_EXPERT
     return {suite: {split: by_split.get(split, {}).get(condition, {}).get(embodiment)
                     for split in SPLITS}
             for suite, by_split in eval_metrics.get("results", {}).items()}
