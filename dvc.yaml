@@ -68,8 +68,30 @@ stages:
       - src/vivla/training
       - ${demos.output}
       - ${lat.pairs}
-    params:
-      - lat
+    params:   # all of lat but label_variant (lat_label's choice: no retraining)
+      - lat.pairs
+      - lat.image_key
+      - lat.horizon
+      - lat.stride
+      - lat.model
+      - lat.variants
+      - lat.steps
+      - lat.batch_size
+      - lat.lr
+      - lat.discriminator_lr
+      - lat.weight_decay
+      - lat.restart_dead_codes_every
+      - lat.vq_warmup_steps
+      - lat.vq_ramp_steps
+      - lat.a3c_start_step
+      - lat.a3c_ramp_steps
+      - lat.checkpoint_every
+      - lat.log_every
+      - lat.eval_pairs
+      - lat.seed
+      - lat.output
+      - lat.labels
+      - lat.report_dir
     outs:
       - ${lat.output}
     metrics:
@@ -91,8 +113,30 @@ stages:
       - ${lat.output}
       - ${demos.output}
       - ${lat.pairs}
-    params:
-      - lat
+    params:   # all of lat but label_variant (lat_label's choice: no retraining)
+      - lat.pairs
+      - lat.image_key
+      - lat.horizon
+      - lat.stride
+      - lat.model
+      - lat.variants
+      - lat.steps
+      - lat.batch_size
+      - lat.lr
+      - lat.discriminator_lr
+      - lat.weight_decay
+      - lat.restart_dead_codes_every
+      - lat.vq_warmup_steps
+      - lat.vq_ramp_steps
+      - lat.a3c_start_step
+      - lat.a3c_ramp_steps
+      - lat.checkpoint_every
+      - lat.log_every
+      - lat.eval_pairs
+      - lat.seed
+      - lat.output
+      - lat.labels
+      - lat.report_dir
     plots:
       - ${lat.report_dir}/reconstructions.png
       - ${lat.report_dir}/transfer.png

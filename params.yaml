@@ -100,9 +100,10 @@ lat:                          # latent action tokenizer (A3C): lat_train, lat_ev
     gan_weight: 0.0002
     motion_weight: 9.0        # reconstruction: a pixel that changes by more than the threshold
     motion_threshold: 0.05    # weighs up to 1 + motion_weight
-  variants:                   # same data and budget; the first one labels the data
+  variants:                   # tokenizers trained with the same data and budget
     a3c: {}
     genie: {cycle: false, discriminator: none}
+  label_variant: null         # whose codes label the data (lat_label); null = the first variant
   steps: 500                  # per variant; the schedule below scales with it
   batch_size: 16
   lr: 3.0e-4
@@ -245,13 +246,13 @@ ablations:                    # sweeps of the paper's experiments, run by flows/
                               # the first variant is the reference (this file's defaults)
   latent_prediction:          # Table 4 (a)
     a3c: []
-    genie: ["lat.variants={genie: {cycle: false, discriminator: none}, a3c: {}}"]  # genie labels the data
+    genie: [lat.label_variant=genie]     # the Genie-style tokenizer's codes label the data
     no_prediction: [policy.model.code_loss_weight=0, policy.mix.reasoning=0]
   latent_framework:           # Table 4 (b): the A3C tokenizer without one of its parts
     a3c: []
-    no_discriminator: ["lat.variants={a3c: {discriminator: none}, genie: {cycle: false, discriminator: none}}"]
-    local_discriminator: ["lat.variants={a3c: {discriminator: local}, genie: {cycle: false, discriminator: none}}"]
-    no_latent_buffer: ["lat.variants={a3c: {buffer_batches: 0}, genie: {cycle: false, discriminator: none}}"]
+    no_discriminator: [lat.variants.a3c.discriminator=none]
+    local_discriminator: [lat.variants.a3c.discriminator=local]
+    no_latent_buffer: [lat.variants.a3c.buffer_batches=0]
   masking:                    # Table 4 (c)
     temporal_spatial: []
     spatial_only: [policy.model.temporal_mask_max=0]

@@ -1,17 +1,17 @@
 """Prefect flow: the paper's ablations (the ``ablations:`` sweeps of params.yaml) as DVC
 experiments, compared in MLflow and in ``reports/ablations/<sweep>/``.
 
-Each variant is one DVC experiment, ``dvc exp run --temp -n <sweep>-<variant> -S ...``: it
-runs in a temporary copy of the workspace (the workspace's params.yaml is never edited, and
-variants can run side by side), and DVC's run-cache restores every stage whose command,
-dependencies and params it has already seen. A policy variant therefore reuses the data
-and the tokenizer, a tokenizer variant reuses the data, the reference variants of all
-sweeps are one computation, and a second run of the flow recomputes nothing.
+Each variant is one named DVC experiment (``<sweep>-<variant>``) queued with its overrides
+(``vivla.experiments``) and run by ``dvc exp run --run-all -j <concurrency>`` in temporary
+copies of the workspace. DVC's run-cache restores every stage whose command, dependencies
+and params it has already seen: a policy variant reuses the data and the tokenizer, a
+tokenizer variant the data, the reference variants of all sweeps are one computation, and
+a second run of the flow runs no stage. Each sweep's reference variant runs alone first,
+so that the others reuse what it computed instead of computing it side by side.
 
-MLflow: one parent run per sweep (tag ``vivla.sweep``), one child run per variant (tags
-``vivla.sweep``, ``vivla.variant``, ``vivla.experiment``; its overrides as params, its
-metrics and the paper's numbers as metrics), and under the child the runs of the stages
-its experiment ran. The compare view of a sweep's children is its ablation table.
+MLflow (``vivla.tracking.AblationRuns``): a parent run per sweep, a child run per variant
+with its overrides as params and its results as metrics, and under the child the runs of
+the stages its experiment ran. The compare view of a sweep's children is its table.
 
     python flows/ablations.py                     # every sweep of params.yaml
     python flows/ablations.py masking decoding    # some of them
@@ -19,138 +19,48 @@ its experiment ran. The compare view of a sweep's children is its ablation table
 
 from __future__ import annotations
 
-import json
-import os
-import re
-import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from prefect import flow, get_run_logger, task
-from prefect.futures import as_completed
 
-from flows.reproduce import run_logged
+from flows.reproduce import dvc_stage_graph, run_logged, stage_order
 
 DEFAULT_TARGETS = ("eval_libero",)
 EVAL_METRICS = "eval_libero.json"
-_KEY = re.compile(r"^[A-Za-z_][\w\-]*$")
 
 
-def hydra_value(value: Any) -> str:
-    """``value`` in the override grammar of ``dvc exp run -S`` (Hydra's): strings quoted,
-    so that ``none`` or ``1e-4`` stay strings."""
-    if value is None:
-        return "null"
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (int, float)):
-        return repr(value)
-    if isinstance(value, str):
-        return "'" + value.replace("\\", "\\\\").replace("'", "\\'") + "'"
-    if isinstance(value, list):
-        return "[" + ", ".join(hydra_value(v) for v in value) + "]"
-    if isinstance(value, dict):
-        bad = [k for k in value if not _KEY.match(str(k))]
-        if bad:
-            raise ValueError(f"key {bad[0]!r} cannot be passed to dvc exp run -S")
-        return "{" + ", ".join(f"{k}: {hydra_value(v)}" for k, v in value.items()) + "}"
-    raise ValueError(f"{value!r} ({type(value).__name__}) cannot be passed to dvc exp run -S")
+@task(task_run_name="dvc-exp-run-all")
+def run_queued(repo_dir: str, jobs: int, timeout_s: float | None) -> bool:
+    """``dvc exp run --run-all`` of the queued experiments, ``jobs`` at a time; False when
+    one failed (each experiment's own state is read afterwards)."""
+    try:
+        run_logged(["dvc", "exp", "run", "--run-all", "-j", str(jobs)], repo_dir,
+                   "the queued experiments", timeout_s)
+    except RuntimeError as err:
+        get_run_logger().warning("%s", err)
+        return False
+    return True
 
 
-def dvc_set_args(base: dict[str, Any], variant: dict[str, Any], prefix: str = "") -> list[str]:
-    """``-S`` overrides that turn params ``base`` into ``variant``. Hydra merges a dict into
-    a dict, so the diff goes down to the changed leaves: ``key=v`` for a changed value,
-    ``+key=v`` for a new key, ``~key`` for a removed one."""
-    args: list[str] = []
-    for key in base.keys() - variant.keys():
-        args.append(f"~{prefix}{key}")
-    for key, new in variant.items():
-        name = f"{prefix}{key}"
-        if key not in base:
-            args.append(f"+{name}={hydra_value(new)}")
-        elif isinstance(new, dict) and isinstance(base[key], dict):
-            args += dvc_set_args(base[key], new, name + ".")
-        elif new != base[key]:
-            if isinstance(new, dict) or isinstance(base[key], dict):
-                args += [f"~{name}", f"+{name}={hydra_value(new)}"]  # a value became a section
-            else:
-                args.append(f"{name}={hydra_value(new)}")
-    return args
+def metrics_files_of(repo_dir: Path, targets: list[str]) -> set[str]:
+    """The metrics files the targets and the stages upstream of them write: the others in an
+    experiment's commit are the baseline's, not the variant's."""
+    from vivla.stages import STAGES
 
-
-def first_difference(got: Any, want: Any, path: str = "") -> str | None:
-    """The first key path where two params trees differ, with both values, or None."""
-    if isinstance(got, dict) and isinstance(want, dict):
-        for key in sorted(got.keys() | want.keys(), key=str):
-            if key not in got or key not in want:
-                return f"{path}{key}: {'missing' if key not in got else got[key]!r} vs " \
-                       f"{'missing' if key not in want else want[key]!r}"
-            if diff := first_difference(got[key], want[key], f"{path}{key}."):
-                return diff
-        return None
-    return None if got == want else f"{path.rstrip('.')}: {got!r} vs {want!r}"
-
-
-def experiment_name(sweep: str, variant: str) -> str:
-    return f"{sweep}-{variant}".replace("_", "-")
-
-
-def dvc_experiments(repo_dir: str) -> dict[str, dict[str, Any]]:
-    """The experiments of the workspace's baseline by name: rev, params, metrics files.
-
-    The metrics files are read from the experiment's commit: ``dvc exp show`` keeps only
-    their numbers, and the table needs the Wilson intervals too."""
-    out = subprocess.run(["dvc", "exp", "show", "--json"], cwd=repo_dir, check=True,
-                         capture_output=True, text=True).stdout
-    found: dict[str, dict[str, Any]] = {}
-    for row in json.loads(out):
-        for exp in row.get("experiments") or []:
-            for rev in exp.get("revs") or []:
-                data = rev.get("data") or {}
-                found[rev["name"]] = {
-                    "rev": rev["rev"], "error": rev.get("error"),
-                    "params": (data.get("params") or {}).get("params.yaml", {}).get("data", {}),
-                    "metrics_files": list(data.get("metrics") or {})}
-    return found
-
-
-def experiment_metrics(repo_dir: str, rev: str, files: list[str]) -> dict[str, dict[str, Any]]:
-    """File name -> content of each metrics file as the experiment's commit holds it."""
-    out = {}
-    for path in files:
-        text = subprocess.run(["git", "show", f"{rev}:{path}"], cwd=repo_dir, check=True,
-                              capture_output=True, text=True).stdout
-        out[Path(path).name] = json.loads(text)
-    return out
-
-
-@task(task_run_name="dvc-exp-{name}")
-def run_experiment(name: str, set_args: list[str], repo_dir: str, targets: list[str],
-                   timeout_s: float | None, env: dict[str, str]) -> str:
-    """``dvc exp run --temp`` of one variant (an earlier experiment of that name is removed
-    first: the run-cache, not the old experiment, keeps what it computed)."""
-    listed = subprocess.run(["dvc", "exp", "list", "--name-only"], cwd=repo_dir, check=True,
-                            capture_output=True, text=True).stdout.split()
-    if name in listed:
-        subprocess.run(["dvc", "exp", "remove", name], cwd=repo_dir, check=True,
-                       capture_output=True)
-    cmd = ["dvc", "exp", "run", "--temp", "-n", name]
-    for arg in set_args:
-        cmd += ["-S", arg]
-    run_logged(cmd + list(targets), repo_dir, f"experiment {name!r}", timeout_s, env)
-    return name
+    stages = stage_order(dvc_stage_graph(repo_dir), targets)
+    return {STAGES[s].metrics_file for s in stages if s in STAGES}
 
 
 def variant_metrics(metrics_files: dict[str, dict[str, Any]], condition: str, embodiment: str
                     ) -> dict[str, float]:
-    """What a variant's MLflow run shows: its headline rates first, then every number of
-    its metrics files (without the per-task and per-failure detail)."""
+    """What a variant's MLflow run shows: the headline rates, then every number of its
+    metrics files but the per-task and per-failure detail."""
     from vivla.eval.ablation_report import variant_rates
-    from vivla.tracking import flatten, metric_name
+    from vivla.tracking import flatten
 
     out: dict[str, float] = {}
     for suite, splits in variant_rates(metrics_files.get(EVAL_METRICS, {}), condition,
@@ -163,133 +73,94 @@ def variant_metrics(metrics_files: dict[str, dict[str, Any]], condition: str, em
         body = {k: v for k, v in data.items() if k not in ("tasks", "failures")}
         for key, value in flatten(body).items():
             if isinstance(value, (int, float)) and not isinstance(value, bool):
-                out[metric_name(f"{Path(file).stem}.{key}")] = float(value)
+                out[f"{Path(file).stem}.{key}"] = float(value)
     return out
-
-
-class SweepTracker:
-    """The parent run of a sweep and its variants' child runs (nothing when tracking is off)."""
-
-    def __init__(self, params, root: Path, sweep: str):
-        self.client = self.parent = None
-        if not params.tracking.enabled:
-            return
-        import mlflow
-
-        from vivla.tracking import use_experiment
-
-        self.uri = use_experiment(params.tracking, root)
-        self.client = mlflow.MlflowClient(tracking_uri=self.uri)
-        self.experiment_id = self.client.get_experiment_by_name(
-            params.tracking.experiment).experiment_id
-        self.sweep = sweep
-        self.parent = self.client.create_run(
-            self.experiment_id, run_name=f"ablation-{sweep}",
-            tags={"vivla.sweep": sweep, "vivla.kind": "ablation-sweep"}).info.run_id
-
-    def child(self, variant: str, experiment: str, overrides: list[str]) -> str | None:
-        if self.client is None:
-            return None
-        run = self.client.create_run(
-            self.experiment_id, run_name=f"{self.sweep}/{variant}",
-            tags={"mlflow.parentRunId": self.parent, "vivla.sweep": self.sweep,
-                  "vivla.variant": variant, "vivla.experiment": experiment,
-                  "vivla.kind": "ablation-variant"})
-        from mlflow.entities import Param
-
-        self.client.log_batch(run.info.run_id, params=[
-            Param(f"override.{o.split('=', 1)[0]}", o.split("=", 1)[1][:500])
-            for o in overrides] or [Param("override", "(reference)")])
-        return run.info.run_id
-
-    def finish(self, run_id: str | None, metrics: dict[str, float], ok: bool) -> None:
-        if self.client is None or run_id is None:
-            return
-        from mlflow.entities import Metric
-
-        now = int(time.time() * 1000)
-        self.client.log_batch(run_id, metrics=[Metric(k, v, now, 0) for k, v in metrics.items()])
-        self.client.set_terminated(run_id, "FINISHED" if ok else "FAILED")
-
-    def close(self, report: dict[str, Path], ok: bool) -> None:
-        if self.client is None:
-            return
-        for path in report.values():
-            self.client.log_artifact(self.parent, str(path))
-        self.client.set_terminated(self.parent, "FINISHED" if ok else "FAILED")
-
-
-def stage_env(tracker: SweepTracker, run_id: str | None, sweep: str, variant: str
-              ) -> dict[str, str]:
-    """The experiment's environment: its stages log to the workspace's MLflow store (not to
-    the temporary copy's), nested under the variant's run."""
-    from vivla.tracking import PARENT_RUN_ENV, RUN_TAGS_ENV
-
-    env = dict(os.environ)
-    if tracker.client is not None:
-        env["MLFLOW_TRACKING_URI"] = tracker.uri
-        env[PARENT_RUN_ENV] = run_id or ""
-        env[RUN_TAGS_ENV] = json.dumps({"vivla.sweep": sweep, "vivla.variant": variant})
-    return env
 
 
 def run_sweep(sweep: str, variants: dict[str, list[str]], base: dict[str, Any], params,
               root: Path, targets: list[str], concurrency: int, timeout_s: float | None,
               embodiment: str) -> dict[str, dict[str, Any]]:
-    """Every variant of one sweep as an experiment, the reference first and alone (the
-    others reuse what it computes); returns the rows of its table, in the file's order."""
-    from vivla.config import apply_overrides
+    """Every variant of one sweep as an experiment; the rows of its table, in file order."""
+    from vivla.config import apply_overrides, parse_params
     from vivla.eval.ablation_report import variant_condition, variant_rates, write_sweep_report
+    from vivla.experiments import (
+        dvc_set_args,
+        experiment_log,
+        experiment_metrics,
+        experiment_name,
+        experiments,
+        first_difference,
+        order_change,
+        queue_experiment,
+    )
+    from vivla.tracking import AblationRuns
 
     logger = get_run_logger()
-    tracker = SweepTracker(params, root, sweep)
+    runs = AblationRuns(params, root, sweep)
     rows: dict[str, dict[str, Any]] = {}
-    runs: dict[str, str | None] = {}
+    run_ids: dict[str, str | None] = {}
     expected: dict[str, dict[str, Any]] = {}
+    wanted_metrics = metrics_files_of(root, targets)
 
-    def submit(variant: str):
+    def fail(variant: str, err: Exception, log: str | None = None) -> None:
+        logger.error("variant %s.%s failed: %s", sweep, variant, err)
+        rows[variant].update(error=f"{type(err).__name__}: {err}", condition="–", rates={})
+        runs.finish(run_ids.get(variant), {}, ok=False, log=log)
+
+    def queue(variant: str) -> bool:
         overrides = variants[variant]
-        expected[variant] = apply_overrides(base, overrides)
         name = experiment_name(sweep, variant)
-        runs[variant] = tracker.child(variant, name, overrides)
         rows[variant] = {"overrides": overrides, "experiment": name}
-        return run_experiment.submit(name, dvc_set_args(base, expected[variant]), str(root),
-                                     targets, timeout_s,
-                                     stage_env(tracker, runs[variant], sweep, variant))
-
-    def collect(variant: str, future) -> None:
-        row = rows[variant]
+        run_ids[variant] = runs.variant(variant, name, overrides)
         try:
-            future.result()
-            record = dvc_experiments(str(root))[row["experiment"]]
-            if diff := first_difference(record["params"], expected[variant]):
-                raise RuntimeError(f"experiment {row['experiment']!r} ran with other params "
-                                   f"than variant {sweep}.{variant} (at {diff})")
-            metrics = experiment_metrics(str(root), record["rev"], record["metrics_files"])
-            condition = variant_condition(
-                record["params"].get("eval", {}).get("conditions") or params.eval.conditions)
-            row.update(rev=record["rev"], condition=condition, rates=variant_rates(
+            expected[variant] = apply_overrides(base, overrides)
+            if section := order_change(base, expected[variant]):
+                raise ValueError(f"its overrides reorder the keys of {section}, which DVC does "
+                                 "not see (it hashes params with sorted keys); use a param")
+            args = dvc_set_args(base, expected[variant])
+            queue_experiment(root, name, args, targets)
+        except Exception as err:
+            fail(variant, err)
+            return False
+        return True
+
+    def collect(variant: str) -> None:
+        name = rows[variant]["experiment"]
+        try:
+            record = experiments(root).get(name)
+            if record is None or record["error"]:
+                raise RuntimeError(f"experiment {name!r} did not finish"
+                                   + (f": {record['error']}" if record else ""))
+            want = parse_params(expected[variant], f"variant {sweep}.{variant}").model_dump()
+            got = parse_params(record["params"], f"experiment {name}").model_dump()
+            if diff := first_difference(got, want):
+                raise RuntimeError(f"experiment {name!r} ran with other params than the "
+                                   f"variant (at {diff})")
+            metrics = experiment_metrics(root, record["rev"], [
+                f for f in record["metrics_files"] if Path(f).name in wanted_metrics])
+            condition = variant_condition(got["eval"]["conditions"])
+            rows[variant].update(rev=record["rev"], condition=condition, rates=variant_rates(
                 metrics.get(EVAL_METRICS, {}), condition, embodiment))
-            tracker.finish(runs[variant], variant_metrics(metrics, condition, embodiment),
-                           ok=True)
+            runs.finish(run_ids[variant], variant_metrics(metrics, condition, embodiment),
+                        ok=True, log=experiment_log(root, name, lines=400))
         except Exception as err:  # recorded; the other variants go on
-            logger.error("variant %s.%s failed: %s: %s", sweep, variant, type(err).__name__, err)
-            row.update(error=f"{type(err).__name__}: {err}", condition="–", rates={})
-            tracker.finish(runs[variant], {}, ok=False)
+            fail(variant, err, log=experiment_log(root, name, lines=400))
 
     names = list(variants)
-    collect(names[0], submit(names[0]))
-    running: dict[Any, str] = {}
-    waiting = names[1:]
-    while waiting or running:
-        while waiting and len(running) < concurrency:
-            variant = waiting.pop(0)
-            running[submit(variant)] = variant
-        finished = next(as_completed(list(running)))
-        collect(running.pop(finished), finished)
-    ordered = {name: rows[name] for name in names}
-    report = write_sweep_report(root / "reports/ablations" / sweep, sweep, ordered, embodiment)
-    tracker.close(report, ok=not any("error" in r for r in ordered.values()))
+    report: dict[str, Path] = {}
+    try:
+        for batch, jobs in ((names[:1], 1), (names[1:], concurrency)):
+            queued = [v for v in batch if queue(v)]
+            if queued:
+                run_queued(str(root), jobs, timeout_s)
+                for variant in queued:
+                    collect(variant)
+        ordered = {name: rows[name] for name in names}
+        report = write_sweep_report(root / "reports/ablations" / sweep, sweep, ordered,
+                                    embodiment)
+    finally:  # an interrupted sweep leaves no MLflow run RUNNING
+        runs.close(list(report.values()),
+                   ok=bool(report) and not any("error" in r for r in rows.values()))
     logger.info("sweep %s: %s", sweep, report["table"])
     return ordered
 
@@ -297,14 +168,15 @@ def run_sweep(sweep: str, variants: dict[str, list[str]], base: dict[str, Any], 
 @flow(name="vivla-ablations", log_prints=True)
 def ablations(sweeps: list[str] | None = None, repo_dir: str = ".",
               targets: list[str] | None = None, concurrency: int = 1,
-              variant_timeout_s: float | None = 48 * 3600, expert_embodiment: str = "UR5e"
+              run_timeout_s: float | None = 48 * 3600, expert_embodiment: str = "UR5e"
               ) -> dict[str, dict[str, Any]]:
     """Run ``sweeps`` (default: all) of params.yaml's ``ablations`` through ``targets``
-    (default: eval_libero), ``concurrency`` experiments at once after each sweep's reference
-    variant; write ``reports/ablations/<sweep>/`` and return the rows by sweep and variant.
+    (default: eval_libero), ``concurrency`` experiments at a time after each sweep's
+    reference variant, each batch stopped after ``run_timeout_s``; write
+    ``reports/ablations/<sweep>/`` and return the rows by sweep and variant.
 
-    A failed variant is recorded (its MLflow run FAILED, its row in the table) and the others
-    go on; the flow fails at the end if any did.
+    A failed variant is recorded (its MLflow run FAILED with its log, its row in the table)
+    and the others go on; the flow fails at the end if any did.
     """
     from vivla.config import load_params, read_yaml_mapping
 
@@ -320,8 +192,8 @@ def ablations(sweeps: list[str] | None = None, repo_dir: str = ".",
                          f"(sweeps: {', '.join(params.ablations) or 'none'})")
     base = read_yaml_mapping(params_file)
     results = {sweep: run_sweep(sweep, params.ablations[sweep], base, params, root,
-                                list(targets or DEFAULT_TARGETS), concurrency,
-                                variant_timeout_s, expert_embodiment)
+                                list(targets or DEFAULT_TARGETS), concurrency, run_timeout_s,
+                                expert_embodiment)
                for sweep in chosen}
     failed = [f"{s}.{v}" for s, rows in results.items() for v, r in rows.items() if "error" in r]
     if failed:

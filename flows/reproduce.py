@@ -121,7 +121,7 @@ def stage_tables(repo_dir: str | os.PathLike, stage: str) -> list[Path]:
     return [p for p in outs if p.suffix == ".md" and p.is_file()]
 
 
-def not_a_timeout(task, task_run, state) -> bool:
+def _not_a_timeout(task, task_run, state) -> bool:
     """Retry a failed stage, but not one that ran out of time (it would only run out again)."""
     try:
         state.result()
@@ -183,7 +183,7 @@ def run_logged(cmd: list[str], cwd: str, what: str, timeout_s: float | None = No
         raise RuntimeError(f"{what} failed: {' '.join(cmd)} exited {code}")
 
 
-@task(retries=1, retry_delay_seconds=5, retry_condition_fn=not_a_timeout,
+@task(retries=1, retry_delay_seconds=5, retry_condition_fn=_not_a_timeout,
       task_run_name="dvc-repro-{stage}")
 def run_dvc_stage(stage: str, repo_dir: str, force: bool = False,
                   timeout_s: float | None = None) -> str:

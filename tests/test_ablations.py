@@ -14,7 +14,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
 
-from flows.ablations import ablations, dvc_set_args, first_difference, hydra_value  # noqa: E402
+from flows.ablations import ablations  # noqa: E402
 from vivla.config import apply_overrides  # noqa: E402
 
 BIN = Path(sys.executable).parent
@@ -82,22 +82,6 @@ def runs_of(log: Path) -> list[str]:
     return log.read_text().splitlines() if log.exists() else []
 
 
-def test_hydra_overrides_turn_the_base_into_the_variant():
-    base = {"lat": {"variants": {"a3c": {}, "genie": {"cycle": False}}, "steps": 10},
-            "eval": {"conditions": ["full"], "seen_conditions": ["full"]}}
-    variant = apply_overrides(base, ["lat.variants={genie: {cycle: false, discriminator: none}}",
-                                     "eval.seen_conditions=null", "policy.model.decoding=x"])
-    args = dvc_set_args(base, variant)
-    assert sorted(args) == sorted(["~lat.variants.a3c", "+lat.variants.genie.discriminator='none'",
-                                   "eval.seen_conditions=null",
-                                   "+policy={model: {decoding: 'x'}}"])
-    assert hydra_value(["a", 1e-4, True, None]) == "['a', 0.0001, true, null]"
-    with pytest.raises(ValueError, match="key 'a b'"):
-        hydra_value({"a b": 1})
-    assert first_difference({"a": {"b": 1}}, {"a": {"b": 2}}) == "a.b: 1 vs 2"
-    assert first_difference({"a": {"b": 1}}, {"a": {"b": 1}}) is None
-
-
 @pytest.mark.slow
 def test_a_sweep_runs_as_experiments_reuses_the_run_cache_and_fills_mlflow(toy_repo, monkeypatch):
     import mlflow
@@ -150,8 +134,8 @@ def test_a_sweep_runs_as_experiments_reuses_the_run_cache_and_fills_mlflow(toy_r
     names = subprocess.run(["dvc", "exp", "list", "--name-only"], cwd=repo, check=True,
                            capture_output=True, text=True).stdout.split()
     assert sorted(names) == ["decoding-autoregressive", "decoding-parallel",
-                             "language-video-full", "language-video-no-language",
-                             "language-video-no-video"]
+                             "language_video-full", "language_video-no_language",
+                             "language_video-no_video"]
     assert json.loads((repo / "reports/ablations/decoding/results.json").read_text())[
         "expert_embodiment"] == "UR5e"
 

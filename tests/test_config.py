@@ -162,9 +162,18 @@ def test_each_scale_holds_the_papers_ablation_sweeps(name):
     variant = parse_params(apply_overrides(raw, sweeps["masking"]["none"]))
     assert variant.policy.model.temporal_mask_max == variant.policy.model.spatial_mask_max == 0
     genie = parse_params(apply_overrides(raw, sweeps["latent_prediction"]["genie"]))
-    assert next(iter(genie.lat.variants)) == "genie"       # the genie tokenizer labels the data
+    assert genie.lat.labelling_variant == "genie"          # the genie tokenizer labels the data
+    assert list(genie.lat.variants) == list(params.lat.variants)  # both still trained
+    framework = parse_params(apply_overrides(raw, sweeps["latent_framework"]["no_discriminator"]))
+    assert framework.lat.variants["a3c"].discriminator == "none"
+    assert framework.lat.variants["genie"] == params.lat.variants["genie"]
     assert parse_params(apply_overrides(raw, sweeps["decoding"]["autoregressive"])
                         ).policy.model.decoding == "autoregressive"
+
+
+def test_the_labelling_variant_must_be_one_that_is_trained():
+    with pytest.raises(ParamsError, match="label_variant 'vqvae' is not one of the variants"):
+        parse_params({"lat": {"label_variant": "vqvae"}})
 
 
 def test_a_bad_ablation_override_is_named_when_the_file_is_read(tmp_path):

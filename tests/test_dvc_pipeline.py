@@ -111,3 +111,12 @@ def test_every_stage_can_be_restored_from_the_run_cache():
             assert not uncached, f"stage {stage.name}: uncached outputs {uncached}"
             assert not [o.def_path for o in stage.outs if o.persist], stage.name
             assert stage.cmd and stage.deps and stage.outs, stage.name  # else none is saved
+
+
+def test_the_tokenizer_stages_read_every_lat_param_but_the_labelling_choice():
+    from vivla.config import LatParams
+
+    wanted = {f"lat.{f}" for f in LatParams.model_fields} - {"lat.label_variant"}
+    for stage in ("lat_train", "lat_eval"):
+        assert set(DVC_STAGES[stage]["params"]) == wanted, stage
+    assert DVC_STAGES["lat_label"]["params"] == ["lat"]

@@ -35,26 +35,35 @@ def test_stage_run_is_named_tagged_and_logs(tmp_path, params, monkeypatch):
     assert exp.artifact_location == (tmp_path / "art").resolve().as_uri()
 
 
-def test_a_stage_run_nests_under_the_run_its_caller_names(tmp_path, params, monkeypatch):
-    from vivla.tracking import PARENT_RUN_ENV, RUN_TAGS_ENV
+def test_a_stage_of_a_dvc_experiment_logs_to_the_project_under_its_variant(tmp_path, params,
+                                                                          monkeypatch):
+    from vivla.tracking import AblationRuns
 
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
     (tmp_path / "runs").mkdir()
-    client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/runs/mlruns.db")
-    exp_id = client.create_experiment("test-exp", artifact_location=(tmp_path / "art").as_uri())
-    parent = client.create_run(exp_id, tags={"vivla.sweep": "masking"}).info.run_id
-    monkeypatch.setenv(PARENT_RUN_ENV, parent)
-    monkeypatch.setenv(RUN_TAGS_ENV, '{"vivla.sweep": "masking", "vivla.variant": "none"}')
-    with stage_run("demos", params, params.demos, tmp_path):
+    runs = AblationRuns(params, tmp_path, "masking")
+    variant = runs.variant("none", "masking-none", ["policy.model.temporal_mask_max=0"])
+    forgotten = runs.variant("spatial_only", "masking-spatial_only", [])
+    # the stage runs in DVC's temporary copy of the project, which DVC names in DVC_ROOT
+    copy = tmp_path / ".dvc/tmp/exps/tmpabc"
+    copy.mkdir(parents=True)
+    monkeypatch.setenv("DVC_ROOT", str(tmp_path))
+    monkeypatch.setenv("DVC_EXP_NAME", "masking-none")
+    with stage_run("demos", params, params.demos, copy):
         run_id = mlflow.active_run().info.run_id
+    client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/runs/mlruns.db")
     tags = client.get_run(run_id).data.tags
-    assert tags["mlflow.parentRunId"] == parent
-    assert (tags["vivla.sweep"], tags["vivla.variant"], tags["vivla.stage"]) == (
-        "masking", "none", "demos")
-    monkeypatch.setenv(RUN_TAGS_ENV, "[1, 2]")
-    with pytest.raises(ValueError, match=f"{RUN_TAGS_ENV}.*not a JSON object"):
-        with stage_run("demos", params, params.demos, tmp_path):
-            pass
+    assert tags["mlflow.parentRunId"] == variant
+    assert (tags["vivla.sweep"], tags["vivla.variant"], tags["vivla.experiment"]) == (
+        "masking", "none", "masking-none")
+    assert not (copy / "runs").exists()  # nothing in the copy, deleted after the run
+    assert client.get_run(variant).data.params == {
+        "override.policy.model.temporal_mask_max": "0"}
+    runs.finish(variant, {"libero_object/seen/success_rate": 0.5}, ok=True, log="ran")
+    runs.close([], ok=True)
+    assert client.get_run(variant).info.status == "FINISHED"
+    assert client.get_run(forgotten).info.status == "FAILED"  # the sweep never finished it
+    assert client.get_run(variant).data.metrics == {"libero_object/seen/success_rate": 0.5}
 
 
 def test_disabled_tracking_does_nothing(tmp_path):

@@ -18,8 +18,8 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from ruamel.yaml import YAMLError
 
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
 Suite = Literal["libero_spatial", "libero_object", "libero_goal", "libero_10"]
@@ -258,8 +258,11 @@ class LatParams(StrictModel):
     variants: dict[str, LatVariantParams] = Field(
         default={"a3c": LatVariantParams(), "genie": LatVariantParams(cycle=False,
                                                                       discriminator="none")},
-        min_length=1, description="Tokenizers trained with the same data and budget; the "
-        "first one labels the data for the policy.")
+        min_length=1, description="Tokenizers trained with the same data and budget.")
+    label_variant: str | None = Field(
+        default=None, description="The variant whose codes label the data for the policy "
+        "(lat_label); null = the first one. A param of its own, not the order of `variants`: "
+        "DVC hashes params with sorted keys, so an order change would look like no change.")
     steps: PosInt = Field(default=400, description="Optimisation steps per variant.")
     batch_size: PosInt = 16
     lr: Annotated[float, Field(gt=0)] = 3e-4
@@ -287,6 +290,17 @@ class LatParams(StrictModel):
     output: str = Field(default="models/lat", description="One tokenizer folder per variant.")
     labels: str = Field(default="data/lat_labels", description="Code indices per frame (lat_label).")
     report_dir: str = Field(default="reports/lat", description="Grids and latent-space plot.")
+
+    @model_validator(mode="after")
+    def _label_variant_is_trained(self) -> LatParams:
+        if self.label_variant is not None and self.label_variant not in self.variants:
+            raise ValueError(f"label_variant {self.label_variant!r} is not one of the variants "
+                             f"({', '.join(self.variants)})")
+        return self
+
+    @property
+    def labelling_variant(self) -> str:
+        return self.label_variant or next(iter(self.variants))
 
 
 class PolicyModelParams(StrictModel):
@@ -673,12 +687,20 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
             node = node.setdefault(part, {})
             if not isinstance(node, dict):
                 raise ParamsError(f"override {item!r}: '{part}' is not a section")
-        node[parts[-1]] = yaml.safe_load(raw)
+        node[parts[-1]] = load_yaml(raw)
     return data
 
 
 def params_path_from_env(path: str | os.PathLike | None = None) -> Path:
     return Path(path or os.environ.get("VIVLA_PARAMS", DEFAULT_PARAMS_FILE))
+
+
+def load_yaml(text: str) -> Any:
+    """YAML 1.2, as DVC reads and rewrites params files (ruamel): ``no`` stays a string and
+    ``1e-4`` is a float, where PyYAML's YAML 1.1 would read False and a string."""
+    from ruamel.yaml import YAML
+
+    return YAML(typ="safe", pure=True).load(text)
 
 
 def read_yaml_mapping(path: str | os.PathLike, what: str = "params file") -> dict[str, Any]:
@@ -687,8 +709,8 @@ def read_yaml_mapping(path: str | os.PathLike, what: str = "params file") -> dic
     if not path.exists():
         raise ParamsError(f"{path}: {what} not found")
     try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as err:
+        data = load_yaml(path.read_text())
+    except YAMLError as err:
         raise ParamsError(f"{path}: not valid YAML: {err}") from None
     if data is not None and not isinstance(data, dict):
         raise ParamsError(f"{path}: top level must be a mapping, got {type(data).__name__}")

@@ -11,7 +11,6 @@ compare them (ablations are runs of one stage with different hashes).
 from __future__ import annotations
 
 import contextlib
-import json
 import logging
 import os
 import re
@@ -44,12 +43,6 @@ def artifact_location(tracking: TrackingParams, root: Path) -> str:
     return (root / tracking.artifact_dir).resolve().as_uri()
 
 
-# Set by a caller that runs stages as part of something larger (flows/ablations.py: a DVC
-# experiment per variant): the stage's run is nested under that run and carries its tags.
-PARENT_RUN_ENV = "VIVLA_MLFLOW_PARENT_RUN_ID"
-RUN_TAGS_ENV = "VIVLA_MLFLOW_TAGS"
-
-
 def use_experiment(tracking: TrackingParams, root: Path) -> str:
     """Point MLflow at the project's store and experiment (created with the project's
     artifact folder if new); returns the tracking URI."""
@@ -65,16 +58,29 @@ def use_experiment(tracking: TrackingParams, root: Path) -> str:
     return uri
 
 
-def inherited_tags() -> dict[str, str]:
-    """Tags a caller asked every stage run to carry (``RUN_TAGS_ENV``, a JSON object) and
-    its parent run (``PARENT_RUN_ENV``)."""
-    raw = os.environ.get(RUN_TAGS_ENV)
-    try:
-        tags = {str(k): str(v) for k, v in json.loads(raw).items()} if raw else {}
-    except (ValueError, AttributeError):
-        raise ValueError(f"environment variable {RUN_TAGS_ENV}={raw!r}: not a JSON object") from None
-    if parent := os.environ.get(PARENT_RUN_ENV):
-        tags["mlflow.parentRunId"] = parent
+def project_root(root: Path) -> Path:
+    """The project a stage belongs to: inside a DVC experiment's temporary copy, the
+    workspace it was queued from (DVC sets ``DVC_ROOT``), so its runs and artifacts land in
+    the project's MLflow store, not in a folder deleted after the run."""
+    return Path(os.environ.get("DVC_ROOT") or root).resolve()
+
+
+def experiment_tags(mlflow_module: Any) -> dict[str, str]:
+    """Inside DVC experiment ``$DVC_EXP_NAME``: its name, and the variant run an ablation
+    sweep opened for it (``AblationRuns``) as the parent, so the stage's run nests under it."""
+    name = os.environ.get("DVC_EXP_NAME")
+    if not name:
+        return {}
+    tags = {"vivla.experiment": name}
+    found = mlflow_module.search_runs(
+        filter_string=f"tags.`vivla.experiment` = '{name}' and tags.`vivla.kind` = "
+                      "'ablation-variant' and attributes.status = 'RUNNING'",
+        order_by=["attributes.start_time DESC"], max_results=1, output_format="list")
+    if found:
+        variant = found[0]
+        tags.update({"mlflow.parentRunId": variant.info.run_id,
+                     "vivla.sweep": variant.data.tags.get("vivla.sweep", ""),
+                     "vivla.variant": variant.data.tags.get("vivla.variant", "")})
     return tags
 
 
@@ -189,13 +195,79 @@ def stage_run(stage: str, params: Params, section: BaseModel,
         return
     import mlflow
 
-    root = Path(root).resolve()
+    root = project_root(Path(root))
     use_experiment(params.tracking, root)
     digest = params_hash(section)
-    tags = {**inherited_tags(), "vivla.stage": stage, "vivla.params_hash": digest,
+    tags = {**experiment_tags(mlflow), "vivla.stage": stage, "vivla.params_hash": digest,
             "vivla.scale": params.scale, "vivla.git_commit": _git_commit(root)}
     with mlflow.start_run(run_name=f"{stage}-{digest}", tags=tags), _stage_log(stage, mlflow):
         logged = flatten(section.model_dump(mode="json"))
         logged.update({f"sim.{k}": v for k, v in flatten(params.sim.model_dump(mode="json")).items()})
         mlflow.log_params({k: str(v)[:500] for k, v in logged.items()})
         yield StageRun(mlflow)
+
+
+class AblationRuns:
+    """MLflow runs of one ablation sweep: a parent run, a child run per variant (nothing
+    when tracking is off). Every run still open when the sweep ends is closed as FAILED."""
+
+    def __init__(self, params: Params, root: Path, sweep: str):
+        self.client = None
+        self.sweep = sweep
+        self.open: set[str] = set()
+        if not params.tracking.enabled:
+            return
+        import mlflow
+
+        use_experiment(params.tracking, root)
+        self.client = mlflow.MlflowClient(tracking_uri=resolve_tracking_uri(params.tracking, root))
+        self.experiment_id = self.client.get_experiment_by_name(
+            params.tracking.experiment).experiment_id
+        self.parent = self._start(f"ablation-{sweep}", {"vivla.kind": "ablation-sweep"})
+
+    def _start(self, name: str, tags: dict[str, str]) -> str:
+        run_id = self.client.create_run(self.experiment_id, run_name=name,
+                                        tags={"vivla.sweep": self.sweep, **tags}).info.run_id
+        self.open.add(run_id)
+        return run_id
+
+    def variant(self, variant: str, experiment: str, overrides: list[str]) -> str | None:
+        """Open the variant's run (stages of its DVC experiment nest under it)."""
+        if self.client is None:
+            return None
+        from mlflow.entities import Param
+
+        run_id = self._start(f"{self.sweep}/{variant}", {
+            "mlflow.parentRunId": self.parent, "vivla.variant": variant,
+            "vivla.experiment": experiment, "vivla.kind": "ablation-variant"})
+        self.client.log_batch(run_id, params=[
+            Param(f"override.{o.split('=', 1)[0]}", o.split("=", 1)[1][:500])
+            for o in overrides] or [Param("override", "(reference)")])
+        return run_id
+
+    def finish(self, run_id: str | None, metrics: dict[str, float], ok: bool,
+               log: str | None = None) -> None:
+        if self.client is None or run_id is None:
+            return
+        import time
+
+        from mlflow.entities import Metric
+
+        now = int(time.time() * 1000)
+        self.client.log_batch(run_id, metrics=[Metric(metric_name(k), v, now, 0)
+                                               for k, v in metrics.items()])
+        if log:
+            self.client.log_text(run_id, log, "dvc_experiment_log.txt")
+        self.client.set_terminated(run_id, "FINISHED" if ok else "FAILED")
+        self.open.discard(run_id)
+
+    def close(self, artifacts: list[Path], ok: bool) -> None:
+        if self.client is None:
+            return
+        for path in artifacts:
+            self.client.log_artifact(self.parent, str(path))
+        for run_id in sorted(self.open - {self.parent}):
+            self.client.set_terminated(run_id, "FAILED")  # a variant the sweep never finished
+        self.client.set_terminated(self.parent, "FINISHED" if ok else "FAILED")
+        self.open.clear()
+

@@ -105,7 +105,8 @@ class TrialRecords:
         self.dir = self.root / "trials"
         stamp = self.root / "fingerprint"
         if stamp.exists() and stamp.read_text().strip() != fingerprint:
-            shutil.rmtree(self.dir, ignore_errors=True)  # made by other params / policy / code
+            for made in (self.dir, self.root / "videos"):  # by other params / policy / code
+                shutil.rmtree(made, ignore_errors=True)
         self.dir.mkdir(parents=True, exist_ok=True)
         write_text_atomic(stamp, fingerprint + "\n")
 

@@ -1,6 +1,6 @@
 """Stage ``lat_label``: latent action codes for every frame of every episode.
 
-The first tokenizer variant (``lat.variants``, A3C by default) encodes each
+The labelling tokenizer variant (``lat.label_variant``, A3C by default) encodes each
 (t, t+H) pair of every episode of every store listed by ``pairs`` (seen and
 unseen: the expert videos of unseen tasks need codes at evaluation; training
 stages still read only seen episodes). Written atomically to
@@ -54,7 +54,7 @@ def read_labels(path: str | Path) -> dict[tuple[str, int], np.ndarray]:
 
 def run_lat_label(params: Params, root: Path, tracker=None) -> dict[str, Any]:
     lat = params.lat
-    variant = next(iter(lat.variants))
+    variant = lat.labelling_variant
     model_dir = root / lat.output / variant
     model = LatentActionTokenizer.from_pretrained(model_dir).eval()
     table = episode_table(root, lat.pairs)
