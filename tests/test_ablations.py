@@ -172,6 +172,7 @@ SLICE = [  # one seen task, a Panda agent episode and a UR5e expert one, a few t
 
 
 @pytest.mark.sim
+@pytest.mark.timeout(3600)  # 13 variants, about 11 distinct configurations, then a second run
 def test_every_sweep_of_the_project_runs_end_to_end_on_a_slice(tmp_path, monkeypatch):
     """The project's own dvc.yaml and sweeps, at a slice of the tiny scale: every variant
     gets its row, and a second run of the flow runs no stage."""

@@ -100,6 +100,9 @@ def test_interrupted_evaluation_resumes_and_gives_the_same_table(tmp_path):
     assert {k: resumed[k] for k in STABLE} == {k: full[k] for k in STABLE}
     for name in ("full", "resumed"):
         assert (tmp_path / name / "reports/eval_libero/videos").exists()
+    # the videos of the trials run before the interruption are back in the output
+    assert resumed["videos"] == full["videos"] and resumed["videos"]
+    assert all((root / v).stat().st_size > 0 for v in resumed["videos"])
 
     def outcomes(r):
         return sorted((json.loads(p.read_text()) | {"seconds": 0}
