@@ -213,12 +213,13 @@ def test_every_sweep_of_the_project_runs_end_to_end_on_a_slice(tmp_path, monkeyp
             [exp.experiment_id], "tags.`vivla.stage` != ''", max_results=1000)}
 
     first = stage_runs()
-    # the stage runs nest under their variant's run: the genie labels came from lat_label there
+    # the stage runs nest under their variant's run; choosing the Genie tokenizer as the
+    # labeller relabels and retrains the policy, and retrains no tokenizer
     genie = client.search_runs([exp.experiment_id], "tags.`vivla.variant` = 'genie' and "
                                "tags.`vivla.kind` = 'ablation-variant'")[0]
     nested = client.search_runs([exp.experiment_id],
                                 f"tags.`mlflow.parentRunId` = '{genie.info.run_id}'")
-    assert {"lat_train", "lat_label", "pretrain", "posttrain", "eval_libero"} <= {
-        r.data.tags["vivla.stage"] for r in nested}
+    assert {r.data.tags["vivla.stage"] for r in nested} == {
+        "lat_label", "pretrain", "posttrain", "eval_libero"}
     ablations(repo_dir=str(repo))
     assert stage_runs() == first  # every stage of every variant came from the run-cache
