@@ -148,15 +148,14 @@ def _stop(proc: subprocess.Popen, grace_s: float = 30.0) -> None:
             continue
 
 
-def run_logged(cmd: list[str], cwd: str, what: str, timeout_s: float | None = None,
-               env: dict[str, str] | None = None) -> None:
+def run_logged(cmd: list[str], cwd: str, what: str, timeout_s: float | None = None) -> None:
     """Run ``cmd``, its output to the Prefect log line by line; stopped (with its children)
     after ``timeout_s`` or when the flow run stops. Raises if it failed or timed out."""
     logger = get_run_logger()
     logger.info("%s (in %s)", " ".join(cmd), cwd)
     # Its own session: a timeout stops dvc and every process it started, nothing else.
     proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            start_new_session=True, env=env)
+                            start_new_session=True)
     assert proc.stdout is not None
     timed_out = threading.Event()
 
