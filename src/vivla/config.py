@@ -465,7 +465,74 @@ class PolicyParams(StrictModel):
 
 
 # other_task_video: the expert video of another task of the suite (does the video matter?)
-EvalCondition = Literal["full", "no_video", "no_language", "other_task_video"]
+BUILTIN_CONDITIONS = ("full", "no_video", "no_language", "other_task_video")
+
+
+class CameraChangeParams(StrictModel):
+    """The expert video seen from another viewpoint (MuJoCo ``cam_pos`` / ``cam_quat``)."""
+
+    camera: Camera = "agentview"
+    orbit_deg: float = Field(default=0.0, description="Rotation about the vertical axis through "
+                             "the workspace centre (x = y = 0), counter-clockwise seen from above.")
+    height_m: float = Field(default=0.0, description="Moved up (positive) or down.")
+    forward_m: float = Field(default=0.0, description="Moved along the optical axis (positive: "
+                             "closer to the scene).")
+    tilt_deg: float = Field(default=0.0, description="Pitched down (positive) or up about the "
+                            "camera's horizontal axis.")
+
+
+class LightingChangeParams(StrictModel):
+    """Other lighting: diffuse colour of every light (and the headlight) = clip(d * scale +
+    offset, 0, 1) times (1 + noise * N(0, 1)) per light and channel, seeded per trial."""
+
+    scale: Annotated[float, Field(ge=0)] = 1.0
+    offset: float = 0.0
+    noise: Annotated[float, Field(ge=0)] = 0.0
+
+
+class LayoutChangeParams(StrictModel):
+    """The agent's scene with another arrangement or fewer objects."""
+
+    resample: bool = Field(default=False, description="Objects placed by LIBERO's placement "
+                           "sampler with the trial's seed instead of the fixed init_states[i] "
+                           "(its regions are small: in libero_object objects move ~1-2 cm).")
+    shuffle: bool = Field(default=False, description="The objects' floor / table positions "
+                          "permuted (each keeps its height and orientation), with the trial's "
+                          "seed: another arrangement of the same objects.")
+    remove_distractors: NonNegInt = Field(
+        default=0, description="Objects that no goal predicate names taken out of the scene "
+        "(invisible, without collision, parked away), chosen with the trial's seed.")
+
+
+class RobustnessConditionParams(StrictModel):
+    """A named robustness condition of ``eval_libero``: the policy gets the same inputs as
+    ``full``, but the expert video is re-rendered (by replaying its actions from its init
+    state) with the expert-side changes, and/or the agent's scene gets the layout change."""
+
+    camera: CameraChangeParams | None = None
+    lighting: LightingChangeParams | None = None
+    textures: dict[str, str] = Field(
+        default_factory=dict, description="Expert video: material -> texture of the scene, "
+        "e.g. {floorplane: tex-wall} (libero_object's floor), {table_texture: texplane}.")
+    material_rgba: dict[str, tuple[float, float, float, float]] = Field(
+        default_factory=dict, description="Expert video: material -> RGBA tint.")
+    layout: LayoutChangeParams | None = None
+
+    @property
+    def changes_expert(self) -> bool:
+        return bool(self.camera or self.lighting or self.textures or self.material_rgba)
+
+    @property
+    def changes_agent(self) -> bool:
+        return self.layout is not None and bool(self.layout.resample or self.layout.shuffle
+                                                or self.layout.remove_distractors)
+
+    @model_validator(mode="after")
+    def _changes_something(self) -> RobustnessConditionParams:
+        if not (self.changes_expert or self.changes_agent):
+            raise ValueError("a robustness condition must change the expert video (camera, "
+                             "lighting, textures, material_rgba) or the agent's scene (layout)")
+        return self
 
 
 class EvalPolicyParams(StrictModel):
@@ -498,11 +565,11 @@ class EvalParams(StrictModel):
         "null means all 10 tasks of every suite.")
     trials_per_task: Annotated[int, Field(ge=1, le=50)] = Field(
         default=50, description="Trial i starts from LIBERO's init_states[i] (community: 50).")
-    conditions: list[EvalCondition] = Field(
+    conditions: list[str] = Field(
         default=["full"], min_length=1, description="full; no_video / no_language: the policy "
         "gets None for that input (the paper's video / language exclusion); other_task_video: "
-        "another task's expert video.")
-    seen_conditions: list[EvalCondition] | None = Field(
+        "another task's expert video; or the name of a `robustness` condition.")
+    seen_conditions: list[str] | None = Field(
         default=None, min_length=1, description="Conditions run on SEEN tasks (null: `conditions`). The video "
         "controls matter most on unseen tasks; seen tasks may run full only.")
     expert_embodiments: list[Robot] = Field(
@@ -510,6 +577,9 @@ class EvalParams(StrictModel):
         description="Embodiments whose videos are the expert videos (UR5e: cross-embodiment).")
     expert_camera: Camera = Field(default="agentview",
                                   description="Camera of the expert video given to the policy.")
+    robustness: dict[str, RobustnessConditionParams] = Field(
+        default_factory=dict, description="Named robustness conditions (the paper's robustness "
+        "analysis); a condition runs when `conditions` / `seen_conditions` name it.")
     robot: Robot = Field(default="Panda", description="The agent robot that is evaluated.")
     max_steps: PosInt | None = Field(
         default=None, description="Override of the protocol's per-suite step limits "
@@ -555,6 +625,16 @@ class EvalParams(StrictModel):
                                  f"missing: {missing}, not in suites: {extra}")
         if self.policy.kind == "vivla" and not self.policy.model:
             raise ValueError("policy.kind 'vivla' needs policy.model (a model folder)")
+        clash = sorted(set(self.robustness) & set(BUILTIN_CONDITIONS))
+        if clash:
+            raise ValueError(f"robustness: {clash} are built-in condition names; rename them")
+        known = set(BUILTIN_CONDITIONS) | set(self.robustness)
+        for field in ("conditions", "seen_conditions"):
+            unknown = [c for c in getattr(self, field) or () if c not in known]
+            if unknown:
+                raise ValueError(f"{field}: unknown condition(s) {unknown}; allowed: "
+                                 f"{', '.join(BUILTIN_CONDITIONS)} or a key of `robustness` "
+                                 f"({', '.join(self.robustness) or 'none defined'})")
         return self
 
     def tasks_of(self, suite: str) -> list[int]:

@@ -13,6 +13,7 @@ import contextlib
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -133,6 +134,7 @@ class LiberoEnv:
         self.make_seconds = time.perf_counter() - t0
         self._init_states: np.ndarray | None = None
         self.last_raw_obs: dict[str, Any] | None = None
+        self._edited = False  # the model carries a scene edit (vivla.sim.variations)
 
     # -- access for privileged controllers --------------------------------------------------
     @property
@@ -152,14 +154,20 @@ class LiberoEnv:
 
     # -- episode API ------------------------------------------------------------------------
     def reset(self, init_state_index: int | None = None, seed: int = 0,
-              settle_steps: int = 0) -> dict[str, Any]:
-        """Reset; with ``init_state_index``, start from LIBERO's fixed init state.
+              settle_steps: int = 0,
+              edit: Callable[[LiberoEnv], None] | None = None) -> dict[str, Any]:
+        """Reset; with ``init_state_index``, start from LIBERO's fixed init state (without
+        it, LIBERO's placement sampler seeded by ``seed`` places the objects).
 
         LIBERO's init states are flattened MuJoCo states of the Panda scene; for
         another robot the object poses are transferred by joint name instead.
+        ``edit`` (a ``vivla.sim.variations.SceneEdit``) changes the model after the
+        placement and before settling; the next reset rebuilds the model, so an edit
+        never outlives its episode.
         """
         self._env.seed(seed)
-        raw = self._env.reset()
+        raw = self._rebuilding_reset() if self._edited else self._env.reset()
+        self._edited = False
         # robosuite integrates gripper commands into ``current_action`` and keeps
         # it across soft resets, so without this an episode would start from the
         # previous episode's last grip and its trajectory depend on that history.
@@ -171,9 +179,22 @@ class LiberoEnv:
                 raw = self._env.set_init_state(state)
             else:
                 raw = self._transfer_object_state(state)
+        if edit is not None:
+            self._edited = True
+            edit(self)
+            raw = self._env.regenerate_obs_from_state(self.sim.get_state().flatten())
         for _ in range(settle_steps):
             raw, _, _, _ = self._env.step(NOOP_ACTION)
         return self._observation(raw)
+
+    def _rebuilding_reset(self) -> dict[str, Any]:
+        """A reset that reloads the model (robosuite's hard reset), whatever the spec says."""
+        env = self._env.env
+        hard, env.hard_reset = env.hard_reset, True
+        try:
+            return self._env.reset()
+        finally:
+            env.hard_reset = hard
 
     def step(self, action: np.ndarray) -> tuple[dict[str, Any], bool]:
         """Apply one 7-D OSC action; return the observation and LIBERO's success flag."""
