@@ -291,6 +291,7 @@ stages:
       - ${eval.output}
       - ${eval.report_dir}/videos
       - ${eval.report_dir}/table.md
+      - ${eval.report_dir}/conditions.png
     plots:
       - ${eval.report_dir}/success.png:
           cache: false

@@ -214,6 +214,22 @@ eval:                         # stage `eval_libero`: the LIBERO protocol (see DE
   seen_conditions: null
   expert_embodiments: [Panda, UR5e]   # whose video is the expert video (UR5e: cross-embodiment)
   expert_camera: agentview
+  robustness:                 # the paper's robustness analysis: run one by naming it in conditions
+    # expert video re-rendered (replayed from its init state) from another viewpoint ...
+    camera_left: {camera: {orbit_deg: 20}}
+    camera_right: {camera: {orbit_deg: -20}}
+    camera_high: {camera: {height_m: 0.2, tilt_deg: 12}}
+    # ... under other lighting (scale, offset, seeded noise) ...
+    light_dim: {lighting: {scale: 0.4}}
+    light_bright: {lighting: {scale: 1.3, offset: 0.15}}
+    light_noise: {lighting: {noise: 0.2}}
+    # ... with another floor (floorplane: the ground of every suite's scene)
+    floor_texture: {textures: {floorplane: tex-wall}}
+    floor_dark: {material_rgba: {floorplane: [0.45, 0.3, 0.2, 1.0]}}
+    floor_blue: {material_rgba: {floorplane: [0.55, 0.65, 0.9, 1.0]}}
+    # the agent's scene with the objects rearranged, or fewer of them
+    objects_shuffled: {layout: {shuffle: true}}
+    fewer_objects: {layout: {remove_distractors: 2}}
   robot: Panda                # the evaluated agent
   max_steps: null             # null = the protocol's 220 / 280 / 300 / 520 per suite
   workers: 8                  # simulator processes; the policy is batched across them

@@ -153,3 +153,39 @@ def test_eval_renders_its_own_cameras_and_hard_resets():
     assert params.sim.cameras == ["agentview", "robot0_eye_in_hand"]  # demos keep theirs
     default = eval_sim(parse_params({"eval": {"policy": {"kind": "random"}}}))
     assert default.cameras == ["agentview", "robot0_eye_in_hand"]
+
+
+ROBUST = {"view": {"camera": {"orbit_deg": 15}}, "layout": {"layout": {"resample": True}}}
+
+
+def test_robustness_conditions_are_planned_with_their_changes_and_the_full_inputs():
+    experts = pd.concat([EXPERTS, _table([("UR5e", "libero_object", 4, -1)])],
+                        ignore_index=True)
+    plan = plan_trials(_ev(conditions=["full", "view", "layout"], robustness=ROBUST,
+                           expert_embodiments=["Panda", "UR5e"]), SplitParams(), experts)
+    by = {(t.condition, t.expert_embodiment, t.trial): t for t in plan.trials}
+    view, layout = by["view", "Panda", 0], by["layout", "Panda", 0]
+    assert view.robustness.camera.orbit_deg == 15 and by["full", "Panda", 0].robustness is None
+    assert view.expert == by["full", "Panda", 0].expert  # the same video, re-rendered
+    assert view.init_state_index == 0 and layout.init_state_index == -1  # LIBERO's sampler
+    # an expert episode without an init state cannot be replayed under another view
+    assert {t.expert.init_state_index for t in plan.trials
+            if t.condition == "view" and t.expert_embodiment == "UR5e" and not t.skip_reason
+            } <= {0}
+    skipped = [t for t in plan.skipped if t.condition == "view"]
+    assert skipped and all("has no init state, so it cannot be re-rendered for condition view"
+                           in t.skip_reason for t in skipped)
+    assert not [t for t in plan.skipped if t.condition == "layout"]  # agent side only
+    video = np.zeros(1)
+    assert policy_inputs("view", video, "go", view.robustness) == (video, "go")
+
+
+def test_robustness_conditions_are_validated():
+    with pytest.raises(ValueError, match=r"conditions: unknown condition\(s\) \['view'\]"):
+        _ev(conditions=["full", "view"])
+    with pytest.raises(ValueError, match="built-in condition names"):
+        _ev(robustness={"full": ROBUST["view"]})
+    with pytest.raises(ValueError, match="must change the expert video"):
+        _ev(robustness={"nothing": {"layout": {}}})
+    with pytest.raises(ValueError, match="noise"):
+        _ev(robustness={"x": {"lighting": {"noise": -1}}})

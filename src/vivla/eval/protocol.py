@@ -6,7 +6,10 @@
   (``SUITE_MAX_STEPS``: 220 / 280 / 300 / 520, in ``vivla.sim.env``);
 - each trial gets ONE expert video of the same task, never recorded from the trial's own
   initial state, of the chosen embodiment; seen / unseen comes from ``split``;
-- conditions ``no_video`` / ``no_language`` hand the policy None for that input.
+- conditions ``no_video`` / ``no_language`` hand the policy None for that input;
+- a robustness condition (``eval.robustness``) hands it what ``full`` does, with the
+  expert video re-rendered under the condition's scene changes (``vivla.eval.robustness``)
+  and / or the agent's scene changed (``vivla.sim.variations``).
 
 A trial whose task has no admissible expert video is not run: it is recorded as
 skipped with the reason, and left out of the success rates.
@@ -21,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from vivla.config import EvalParams, SplitParams
+from vivla.config import BUILTIN_CONDITIONS, EvalParams, RobustnessConditionParams, SplitParams
 from vivla.sim.env import SUITE_MAX_STEPS
 
 NO_EXPERT = "none"  # expert embodiment of the no_video condition (no video is shown)
@@ -58,10 +61,17 @@ class Trial:
     expert: Expert | None = None
     skip_reason: str = ""
     record_video: bool = False
+    robustness: RobustnessConditionParams | None = None  # the condition's scene changes
+
+    @property
+    def resamples_layout(self) -> bool:
+        r = self.robustness
+        return r is not None and r.layout is not None and r.layout.resample
 
     @property
     def init_state_index(self) -> int:
-        return self.trial
+        """LIBERO's init state the trial starts from; -1: placed by LIBERO's sampler."""
+        return -1 if self.resamples_layout else self.trial
 
     @property
     def key(self) -> str:
@@ -149,6 +159,7 @@ def plan_trials(ev: EvalParams, split: SplitParams, experts: pd.DataFrame) -> Tr
     for suite in ev.suites:
         for task in ev.tasks_of(suite):
             for condition in ev.conditions_of(task_split(split, suite, task)):
+                robustness = ev.robustness.get(condition)
                 for emb in condition_embodiments(condition, ev.expert_embodiments):
                     videos = 0
                     for i in range(ev.trials_per_task):
@@ -161,26 +172,34 @@ def plan_trials(ev: EvalParams, split: SplitParams, experts: pd.DataFrame) -> Tr
                                 reason = (f"no {emb} expert episode of {suite} "
                                           + (f"tasks other than {task}" if other else f"task {task}")
                                           + f" from an init state other than {i} in {ev.pairs}")
+                            elif (robustness is not None and robustness.changes_expert
+                                  and expert.init_state_index < 0):
+                                reason = (f"expert episode {expert.episode_index} of "
+                                          f"{expert.store} has no init state, so it cannot be "
+                                          f"re-rendered for condition {condition}")
                         record = not reason and videos < ev.videos_per_task
                         videos += record
                         plan.trials.append(Trial(
                             suite, task, task_split(split, suite, task), i, condition, emb,
                             trial_seed(ev.seed, suite, task, i),
-                            max_steps_for(suite, ev.max_steps), expert, reason, record))
+                            max_steps_for(suite, ev.max_steps), expert, reason, record,
+                            robustness))
     return plan
 
 
-def policy_inputs(condition: str, video: np.ndarray | None,
-                  instruction: str) -> tuple[np.ndarray | None, str | None]:
-    """What the policy is given under a condition."""
-    if condition in ("full", "other_task_video"):   # the video differs, not the inputs
+def policy_inputs(condition: str, video: np.ndarray | None, instruction: str,
+                  robustness: RobustnessConditionParams | None = None,
+                  ) -> tuple[np.ndarray | None, str | None]:
+    """What the policy is given under a condition (a robustness condition: as ``full``;
+    its changes are in the video and the scene, not in what is handed over)."""
+    if condition in ("full", "other_task_video") or robustness is not None:
         return video, instruction
     if condition == "no_video":
         return None, instruction
     if condition == "no_language":
         return video, None
-    raise ProtocolError(f"unknown condition {condition!r}; allowed: full, no_video, no_language, "
-                        "other_task_video")
+    raise ProtocolError(f"unknown condition {condition!r}; allowed: "
+                        f"{', '.join(BUILTIN_CONDITIONS)} or a key of eval.robustness")
 
 
 class PolicyOutputError(RuntimeError):

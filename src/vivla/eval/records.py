@@ -63,6 +63,7 @@ class TrialRecord(TrialStatus):
     final_state: list[float] = field(default_factory=list)
     video: str = ""
     progress: dict[str, Any] = field(default_factory=dict)   # vivla.sim.progress (graded)
+    condition_params: dict[str, Any] = field(default_factory=dict)  # condition_params()
 
     @classmethod
     def of(cls, trial: Trial, status: str, steps: int = 0, reason: str = "",
@@ -76,7 +77,7 @@ class TrialRecord(TrialStatus):
                    e.store if e else "", e.episode_index if e else -1,
                    e.init_state_index if e else -1, trial.seed, trial.max_steps, status, steps,
                    reason, seconds, instruction, list(final_state or []), video,
-                   dict(progress or {}))
+                   dict(progress or {}), condition_params(trial))
 
     @classmethod
     def of_result(cls, r: TrialResult, video: str = "") -> TrialRecord:
@@ -88,6 +89,12 @@ class TrialRecord(TrialStatus):
         d = asdict(self)
         d.pop("seconds")
         return d
+
+
+def condition_params(trial: Trial) -> dict[str, Any]:
+    """The definition of a trial's robustness condition ({} for the built-in ones): a record
+    is reused only under the same definition."""
+    return {} if trial.robustness is None else trial.robustness.model_dump(mode="json")
 
 
 def records_folder(output: str | Path) -> Path:
@@ -105,7 +112,8 @@ class TrialRecords:
         self.dir = self.root / "trials"
         stamp = self.root / "fingerprint"
         if stamp.exists() and stamp.read_text().strip() != fingerprint:
-            for made in (self.dir, self.root / "videos"):  # by other params / policy / code
+            # made by other params / policy / code (experts: re-rendered expert videos)
+            for made in (self.dir, self.root / "videos", self.root / "experts"):
                 shutil.rmtree(made, ignore_errors=True)
         self.dir.mkdir(parents=True, exist_ok=True)
         write_text_atomic(stamp, fingerprint + "\n")

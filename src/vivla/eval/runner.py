@@ -37,6 +37,7 @@ import numpy as np
 from vivla.eval.protocol import Trial, policy_inputs, process_action_chunk
 from vivla.policy.interface import BatchPolicy
 from vivla.sim.env import EnvSpec
+from vivla.sim.variations import SceneEdit
 
 log = logging.getLogger(__name__)
 
@@ -119,7 +120,7 @@ def _worker_main(conn, in_worker: InWorkerPolicy | None) -> None:
                         env = LiberoEnv(arg["spec"])
                         built = env.make_seconds
                     obs = env.reset(init_state_index=arg["init_state_index"], seed=arg["seed"],
-                                    settle_steps=arg["settle_steps"])
+                                    settle_steps=arg["settle_steps"], edit=arg["edit"])
                     controller = (in_worker.controller(env, arg["seed"])
                                   if in_worker is not None else None)
                     progress = TaskProgress(env)
@@ -276,8 +277,11 @@ class TrialRunner:
     # -- steps of the loop --------------------------------------------------------------------
     def _start(self, i: int, w: _Worker, trial: Trial, slots: dict[int, _Slot]) -> None:
         spec = self.spec_for(trial)
-        w.conn.send(("start", {"spec": spec, "init_state_index": trial.init_state_index,
-                               "seed": trial.seed, "settle_steps": self.settle_steps}))
+        r = trial.robustness
+        edit = SceneEdit(r, "agent", trial.seed) if r is not None and r.changes_agent else None
+        w.conn.send(("start", {"spec": spec, "init_state_index": (
+            None if trial.resamples_layout else trial.init_state_index), "seed": trial.seed,
+            "settle_steps": self.settle_steps, "edit": edit}))
         w.spec = spec
         now = time.perf_counter()
         slots[i] = _Slot(trial, now, "start", deadline=now + self.worker_timeout_s)
@@ -357,7 +361,7 @@ class TrialRunner:
     def _reset_policy(self, i: int, slot: _Slot, stats: RunStats) -> None:
         t0 = time.perf_counter()
         video, instruction = policy_inputs(slot.trial.condition, self.expert_video(slot.trial),
-                                           slot.instruction)
+                                           slot.instruction, slot.trial.robustness)
         seed_episode = getattr(self.policy, "seed_episode", None)
         if seed_episode is not None:  # optional: per-trial seeds, whatever the scheduling
             seed_episode(i, slot.trial.seed)

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from vivla.atomic import atomic_directory, write_text_atomic
+from vivla.atomic import atomic_directory, write_bytes_atomic, write_text_atomic
 from vivla.config import EvalPolicyParams, Params, SimParams, params_hash, sources_hash
 from vivla.data import schema
 from vivla.data.pairs import EPISODES_FILE
@@ -25,8 +25,9 @@ from vivla.data.split import TaskSplit
 from vivla.data.store import EpisodeStore, StoreError
 from vivla.eval import report
 from vivla.eval.policies import make_policy, policy_fingerprint
-from vivla.eval.protocol import Trial, load_expert_table, max_steps_for, plan_trials
-from vivla.eval.records import TrialRecord, TrialRecords, records_folder
+from vivla.eval.protocol import Expert, Trial, load_expert_table, max_steps_for, plan_trials
+from vivla.eval.records import TrialRecord, TrialRecords, condition_params, records_folder
+from vivla.eval.robustness import RenderedExperts, condition_sheet, first_frames
 from vivla.eval.runner import TrialResult, TrialRunner
 from vivla.sim.env import SUITE_MAX_STEPS, EnvSpec
 
@@ -38,19 +39,27 @@ class EvalError(RuntimeError):
 
 
 class ExpertVideos:
-    """Expert videos read from their stores (a few kept decoded: trials of a task reuse them)."""
+    """Expert videos read from their stores (a few kept decoded: trials of a task reuse them),
+    or re-rendered under a robustness condition's scene changes (``rendered``)."""
 
-    def __init__(self, root: Path, camera: str, keep: int = 8):
+    def __init__(self, root: Path, camera: str, keep: int = 8,
+                 rendered: RenderedExperts | None = None):
         self.root = root
         self.key = schema.CAMERA_FEATURES[camera]
         self._stores: dict[str, EpisodeStore] = {}
         self._videos: OrderedDict[tuple[str, int], np.ndarray] = OrderedDict()
         self._keep = keep
+        self.rendered = rendered
 
     def __call__(self, trial: Trial) -> np.ndarray | None:
-        e = trial.expert
-        if e is None:
+        if trial.expert is None:
             return None
+        if self.rendered is not None and self.rendered.needed(trial):
+            return self.rendered.video(trial)
+        return self.stored(trial.expert)
+
+    def stored(self, e: Expert) -> np.ndarray:
+        """The expert episode's video as its store holds it."""
         k = (e.store, e.episode_index)
         if k not in self._videos:
             store = self._stores.get(e.store)
@@ -74,16 +83,17 @@ def trial_code_fingerprint() -> str:
     here = Path(__file__).parent
     src = here.parent
     files = sorted(Path(vivla.sim.__file__).parent.glob("*.py")) + [
-        here / "protocol.py", here / "runner.py", here / "policies.py",
+        here / "protocol.py", here / "runner.py", here / "policies.py", here / "robustness.py",
         src / "policy" / "inference.py", src / "models" / "vivla" / "decoding.py"]
     return sources_hash(files)
 
 
 # How trials are run, or which of them are planned: a trial's outcome depends on neither
 # (its seed and expert video are functions of its key), so a run over a subset of tasks
-# or trials resumes into a larger one.
+# or trials resumes into a larger one. A robustness condition's definition is kept in each
+# of its records (``condition_params``) and decides their reuse one by one.
 NOT_FINGERPRINTED = ("workers", "worker_timeout_s", "report_dir", "suites", "tasks",
-                     "trials_per_task", "conditions", "seen_conditions")
+                     "trials_per_task", "conditions", "seen_conditions", "robustness")
 
 
 def eval_fingerprint(params: Params, root: Path, experts_file: Path) -> str:
@@ -114,6 +124,25 @@ def require_measurement(summary: dict[str, Any], records_dir: Path) -> None:
                         f"to rerun): {'; '.join(reasons[:5])}")
 
 
+def condition_picture(trials: list[Trial], agent_spec: Callable[[Trial], EnvSpec],
+                      camera: str, settle_steps: int, videos: ExpertVideos,
+                      rendered: RenderedExperts, out: Path) -> Path:
+    """``out``: the first frames of each condition's first trial (expert video and agent,
+    default and changed), made once per set of conditions and kept beside the records."""
+    firsts: dict[str, Trial] = {}
+    for t in trials:
+        firsts.setdefault(t.condition, t)
+    key = params_hash({c: [t.key, condition_params(t)] for c, t in firsts.items()})
+    cached = rendered.folder / f"conditions-{key}.png"
+    if not cached.exists():
+        rows = {c: first_frames(t, agent_spec(t), camera, settle_steps,
+                                None if t.expert is None else videos.stored(t.expert)[0],
+                                rendered)
+                for c, t in firsts.items()}
+        condition_sheet(rows, cached)
+    return write_bytes_atomic(out, cached.read_bytes())
+
+
 def run_eval_libero(params: Params, root: Path, tracker=None,
                     policy_factory: PolicyFactory | None = None) -> dict[str, Any]:
     """The ``eval_libero`` stage: returns its metrics (written by the caller)."""
@@ -126,10 +155,12 @@ def run_eval_libero(params: Params, root: Path, tracker=None,
     records = TrialRecords(records_folder(root / ev.output),
                            eval_fingerprint(params, root, experts_file))
     work_videos = records.root / "videos"  # beside the records; copied to report_dir at the end
-    planned = {t.key for t in plan.trials}
-    # A record whose rollout video went missing (e.g. its folder was cleaned) is run again.
+    planned = {t.key: t for t in plan.trials}
+    # A record whose rollout video went missing (e.g. its folder was cleaned) is run again,
+    # and so is one of a robustness condition whose definition changed since.
     done = {k: r for k, r in records.load().items()
-            if k in planned and (not r.video or (work_videos / Path(r.video).name).exists())}
+            if k in planned and (not r.video or (work_videos / Path(r.video).name).exists())
+            and r.condition_params == condition_params(planned[k])}
     for t in plan.skipped:
         if t.key not in done:
             done[t.key] = TrialRecord.of(t, "skipped", reason=t.skip_reason)
@@ -140,7 +171,14 @@ def run_eval_libero(params: Params, root: Path, tracker=None,
     report_dir = root / ev.report_dir
     sim = eval_sim(params)
     camera = "agentview" if "agentview" in sim.cameras else sim.cameras[0]
-    videos = ExpertVideos(root, ev.expert_camera)
+    rendered = RenderedExperts(root, records.root / "experts", params.sim, ev.expert_camera,
+                               ev.seed)
+    rendered.prepare(todo)
+
+    def agent_spec(t: Trial) -> EnvSpec:
+        return EnvSpec.from_params(sim, t.suite, t.task_index, ev.robot)
+
+    videos = ExpertVideos(root, ev.expert_camera, rendered=rendered)
     bar = tqdm(total=len(plan.runnable), initial=resumed, desc="eval_libero (trials)",
                unit="trial")
 
@@ -169,9 +207,7 @@ def run_eval_libero(params: Params, root: Path, tracker=None,
         if missing:
             raise EvalError(f"eval.cameras: the policy reads cameras {list(policy.cameras)} but "
                             f"the evaluation renders {list(sim.cameras)}; add {missing}")
-        runner = TrialRunner(policy, lambda t: EnvSpec.from_params(sim, t.suite, t.task_index,
-                                                                   ev.robot),
-                             ev.workers, params.sim.settle_steps, videos, camera,
+        runner = TrialRunner(policy, agent_spec, ev.workers, params.sim.settle_steps, videos, camera,
                              ev.worker_timeout_s)
         stats = runner.run(todo, on_result)
     bar.close()
@@ -192,10 +228,13 @@ def run_eval_libero(params: Params, root: Path, tracker=None,
                               report.markdown_table(summary, ev.suites, label, notes))
     plot = report.bar_plot(summary, ev.suites, report_dir / "success.png",
                            f"LIBERO success, {label}")
+    conditions = condition_picture(plan.runnable, agent_spec, camera, params.sim.settle_steps,
+                                   videos, rendered, report_dir / "conditions.png")
     require_measurement(summary, records.dir)
     if tracker is not None:
         tracker.log_artifact(table)
         tracker.log_artifact(plot)
+        tracker.log_artifact(conditions)
         for video in sorted(r.video for r in done.values() if r.video):
             tracker.log_artifact(root / video, artifact_path="videos")
     return {
@@ -213,6 +252,7 @@ def run_eval_libero(params: Params, root: Path, tracker=None,
         "throughput": stats.as_dict() if stats is not None else {},
         "table": str(table.relative_to(root)),
         "plot": str(plot.relative_to(root)),
+        "conditions_picture": str(conditions.relative_to(root)),
         "videos": sorted(str(r.video) for r in done.values() if r.video),
         "wall_seconds": stats.wall_seconds if stats is not None else 0.0,
     }

@@ -139,7 +139,9 @@ class Scene:
 
     # -- objects ------------------------------------------------------------------------
     def object_names(self) -> list[str]:
-        return list(self.rs.objects_dict)
+        """The scene's objects, but those taken out of it (no collision geom left, see
+        ``vivla.sim.variations.remove_objects``): they are no obstacle."""
+        return [o for o in self.rs.objects_dict if len(self._collision_geoms(o))]
 
     def fixture_names(self) -> list[str]:
         return [f for f in getattr(self.rs, "fixtures_dict", {}) if f in self.rs.obj_body_id]

@@ -182,7 +182,10 @@ class LiberoEnv:
         if edit is not None:
             self._edited = True
             edit(self)
-            raw = self._env.regenerate_obs_from_state(self.sim.get_state().flatten())
+            # Observing again shifts robosuite's observable timers: the episode's states
+            # then differ by ~1e-3 from an unedited one (measured); settling observes anyway.
+            if not settle_steps:
+                raw = self._env.env._get_observations(force_update=True)
         for _ in range(settle_steps):
             raw, _, _, _ = self._env.step(NOOP_ACTION)
         return self._observation(raw)
