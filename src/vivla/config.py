@@ -13,6 +13,7 @@ import difflib
 import hashlib
 import json
 import os
+import re
 import typing
 from collections.abc import Iterable
 from pathlib import Path
@@ -466,6 +467,7 @@ class PolicyParams(StrictModel):
 
 # other_task_video: the expert video of another task of the suite (does the video matter?)
 BUILTIN_CONDITIONS = ("full", "no_video", "no_language", "other_task_video")
+CONDITION_NAME = re.compile(r"[A-Za-z0-9_.]+")
 
 
 class CameraChangeParams(StrictModel):
@@ -480,14 +482,23 @@ class CameraChangeParams(StrictModel):
     tilt_deg: float = Field(default=0.0, description="Pitched down (positive) or up about the "
                             "camera's horizontal axis.")
 
+    @property
+    def changes(self) -> bool:
+        return any((self.orbit_deg, self.height_m, self.forward_m, self.tilt_deg))
+
 
 class LightingChangeParams(StrictModel):
-    """Other lighting: diffuse colour of every light (and the headlight) = clip(d * scale +
-    offset, 0, 1) times (1 + noise * N(0, 1)) per light and channel, seeded per trial."""
+    """Other lighting: the diffuse and ambient colours c of every light and of the headlight
+    become clip(c * scale + offset, 0, 1), the diffuse ones then times (1 + noise * N(0, 1))
+    per light and channel (seeded per condition)."""
 
     scale: Annotated[float, Field(ge=0)] = 1.0
     offset: float = 0.0
     noise: Annotated[float, Field(ge=0)] = 0.0
+
+    @property
+    def changes(self) -> bool:
+        return self.scale != 1.0 or self.offset != 0.0 or self.noise > 0.0
 
 
 class LayoutChangeParams(StrictModel):
@@ -520,7 +531,9 @@ class RobustnessConditionParams(StrictModel):
 
     @property
     def changes_expert(self) -> bool:
-        return bool(self.camera or self.lighting or self.textures or self.material_rgba)
+        return bool((self.camera is not None and self.camera.changes)
+                    or (self.lighting is not None and self.lighting.changes)
+                    or self.textures or self.material_rgba)
 
     @property
     def changes_agent(self) -> bool:
@@ -628,6 +641,14 @@ class EvalParams(StrictModel):
         clash = sorted(set(self.robustness) & set(BUILTIN_CONDITIONS))
         if clash:
             raise ValueError(f"robustness: {clash} are built-in condition names; rename them")
+        for name, r in self.robustness.items():
+            if not CONDITION_NAME.fullmatch(name):
+                raise ValueError(f"robustness.{name}: a condition name is part of record and "
+                                 "video file names: letters, digits, '_' and '.' only")
+            if r.camera is not None and r.camera.camera != self.expert_camera:
+                raise ValueError(f"robustness.{name}.camera.camera is {r.camera.camera!r}, but "
+                                 f"the expert video is seen from {self.expert_camera!r} "
+                                 "(eval.expert_camera): the change would not show")
         known = set(BUILTIN_CONDITIONS) | set(self.robustness)
         for field in ("conditions", "seen_conditions"):
             unknown = [c for c in getattr(self, field) or () if c not in known]
@@ -677,6 +698,15 @@ class Params(StrictModel):
         "takes them); the first variant of a sweep is its reference, the rest change one "
         "design decision each.")
 
+    @model_validator(mode="after")
+    def _replays_settle(self) -> Params:
+        replayed = [n for n, r in self.eval.robustness.items() if r.changes_expert]
+        if replayed and self.sim.settle_steps == 0:
+            raise ValueError(f"eval.robustness {replayed}: an expert video is re-rendered by "
+                             "replay, which needs sim.settle_steps >= 1 (the settle steps "
+                             "observe the edited scene; observing it otherwise shifts the "
+                             "replay's states)")
+        return self
 
 
 class ParamsError(ValueError):

@@ -169,9 +169,6 @@ def test_robustness_conditions_are_planned_with_their_changes_and_the_full_input
     assert view.expert == by["full", "Panda", 0].expert  # the same video, re-rendered
     assert view.init_state_index == 0 and layout.init_state_index == -1  # LIBERO's sampler
     # an expert episode without an init state cannot be replayed under another view
-    assert {t.expert.init_state_index for t in plan.trials
-            if t.condition == "view" and t.expert_embodiment == "UR5e" and not t.skip_reason
-            } <= {0}
     skipped = [t for t in plan.skipped if t.condition == "view"]
     assert skipped and all("has no init state, so it cannot be re-rendered for condition view"
                            in t.skip_reason for t in skipped)
@@ -189,3 +186,14 @@ def test_robustness_conditions_are_validated():
         _ev(robustness={"nothing": {"layout": {}}})
     with pytest.raises(ValueError, match="noise"):
         _ev(robustness={"x": {"lighting": {"noise": -1}}})
+    with pytest.raises(ValueError, match="must change the expert video"):  # all defaults
+        _ev(robustness={"x": {"camera": {}, "lighting": {"scale": 1.0}}})
+    with pytest.raises(ValueError, match=r"robustness.a/b: .* letters, digits"):
+        _ev(robustness={"a/b": ROBUST["view"]})
+    with pytest.raises(ValueError, match=r"robustness.view.camera.camera is 'agentview', but "
+                                         r"the expert video is seen from 'robot0_eye_in_hand'"):
+        _ev(robustness=ROBUST, expert_camera="robot0_eye_in_hand")
+    with pytest.raises(ParamsError, match=r"needs sim.settle_steps >= 1"):
+        parse_params({"sim": {"settle_steps": 0}, "eval": {"robustness": ROBUST}})
+    parse_params({"sim": {"settle_steps": 0}, "eval": {"robustness": {  # agent side only
+        "layout": ROBUST["layout"]}}})

@@ -74,7 +74,7 @@ def params(camera=CAMERA):
         "tracking": {"enabled": False}})
 
 
-def test_robustness_conditions_run_resume_and_rerun_when_redefined(project):
+def test_robustness_conditions_run_resume_and_rerun_when_redefined(project, monkeypatch):
     metrics = run_eval_libero(params(), project)
     assert metrics["errors"] == 0, metrics["failures"]
     rates = metrics["results"]["libero_object"]["seen"]
@@ -106,3 +106,17 @@ def test_robustness_conditions_run_resume_and_rerun_when_redefined(project):
     redefined = run_eval_libero(params({"camera": {"orbit_deg": -20}}), project)
     assert redefined["trials_this_run"] == 1 and redefined["trials_resumed"] == 2
     assert len(list((project / "data/eval_libero.records/experts").rglob("*.npz"))) == 2
+
+    # a replay that drifts skips its trials with the reason; the other conditions stand
+    def drifting(*args, **kw):
+        raise ReplayError("data/demos, episode 0: the replay drifts (test)")
+
+    monkeypatch.setattr("vivla.eval.robustness.replay", drifting)
+    skipped = run_eval_libero(params({"camera": {"orbit_deg": 30}}), project)
+    assert skipped["trials_this_run"] == 0 and skipped["skipped"] == 1
+    assert skipped["results"]["libero_object"]["seen"]["full"] == metrics["results"][
+        "libero_object"]["seen"]["full"]
+    record = json.loads((trials / "libero_object-t00-other_view-Panda-i00.json").read_text())
+    assert record["status"] == "skipped"
+    assert record["reason"] == ("condition other_view: data/demos, episode 0: the replay "
+                                "drifts (test)")

@@ -1,11 +1,13 @@
 """Scene edits of the robustness conditions on a live LIBERO scene (libero_object task 1)."""
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
 from vivla.config import RobustnessConditionParams
 from vivla.sim.env import EnvSpec, LiberoEnv
-from vivla.sim.variations import SceneEdit, VariationError, distractors
+from vivla.sim.variations import PARKING_Z, SceneEdit, VariationError, distractors, shuffle_objects
 
 pytestmark = pytest.mark.sim
 
@@ -53,22 +55,22 @@ def test_lighting_noise_is_seeded(env):
 
 
 def test_fewer_objects_removes_distractors_only_and_keeps_the_physics_sane(env):
-    pool = distractors(env.robosuite_env)
+    pool = distractors(env.robosuite_env, env.task.language)
     assert "cream_cheese_1" not in pool and "basket_1" not in pool  # the goal's objects
     assert len(pool) == 5
     goal = ["cream_cheese_1", "basket_1"]
 
     def settled(condition=None):
         picture = frame(env, condition, side="agent", seed=4)
-        for _ in range(20):
+        for _ in range(100):  # 5 s
             env.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
         return picture, body_positions(env, pool), body_positions(env, goal)
 
     default, _, goal_default = settled()
     fewer, parked, goal_fewer = settled({"layout": {"remove_distractors": 3}})
     assert np.abs(fewer - default).mean() > 1
-    gone = [n for n, p in parked.items() if p[2] > 5]
-    assert len(gone) == 3  # parked far above and held there (gravity compensated)
+    gone = [n for n, p in parked.items() if p[2] > PARKING_Z - 0.01]
+    assert len(gone) == 3  # parked far above and held there against gravity
     for name in goal:      # the goal's objects settle as they do in the default scene
         assert np.abs(goal_fewer[name] - goal_default[name]).max() < 0.005
     assert env.check_success() is False
@@ -114,3 +116,17 @@ def test_unknown_names_are_refused_with_what_the_scene_has(env):
         frame(env, {"textures": {"floorplane": "marble"}})
     with pytest.raises(VariationError, match="attached to a moving body"):
         frame(env, {"camera": {"camera": "robot0_eye_in_hand", "orbit_deg": 5}})
+
+
+def test_the_instruction_names_objects_too_and_shuffling_needs_one_floor():
+    scene = SimpleNamespace(  # libero_spatial: "between the plate and the ramekin"
+        parsed_problem={"goal_state": [["on", "akita_black_bowl_1", "plate_1"]]},
+        obj_of_interest=["akita_black_bowl_1", "plate_1"],
+        objects_dict=dict.fromkeys(["akita_black_bowl_1", "akita_black_bowl_2", "cookies_1",
+                                    "glazed_rim_porcelain_ramekin_1", "plate_1"]))
+    text = "pick up the black bowl between the plate and the ramekin and place it on the plate"
+    assert distractors(scene, text) == ["cookies_1"]
+    assert distractors(scene, "put the bowl next to the cookie box on the plate") == [
+        "glazed_rim_porcelain_ramekin_1"]
+    with pytest.raises(VariationError, match="layout.shuffle: libero_spatial is not supported"):
+        shuffle_objects(scene, "libero_spatial", np.random.default_rng(0))

@@ -106,14 +106,16 @@ def records_folder(output: str | Path) -> Path:
 class TrialRecords:
     """A folder of trial records, tied to one fingerprint."""
 
-    def __init__(self, root: str | Path, fingerprint: str, record_type: type = TrialRecord):
+    def __init__(self, root: str | Path, fingerprint: str, record_type: type = TrialRecord,
+                 derived: tuple[str, ...] = ("videos",)):
         self.root = Path(root)
         self.record_type = record_type  # a dataclass with a ``key`` (real-robot records too)
         self.dir = self.root / "trials"
         stamp = self.root / "fingerprint"
         if stamp.exists() and stamp.read_text().strip() != fingerprint:
-            # made by other params / policy / code (experts: re-rendered expert videos)
-            for made in (self.dir, self.root / "videos", self.root / "experts"):
+            # made by other params / policy / code: the records and the folders derived
+            # beside them (``derived``, e.g. rollout videos)
+            for made in (self.dir, *(self.root / d for d in derived)):
                 shutil.rmtree(made, ignore_errors=True)
         self.dir.mkdir(parents=True, exist_ok=True)
         write_text_atomic(stamp, fingerprint + "\n")

@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import re
 import zlib
 from collections.abc import Iterable
 from pathlib import Path
@@ -27,13 +28,18 @@ from vivla.data import schema
 from vivla.data.store import EpisodeStore
 from vivla.eval.protocol import Expert, Trial
 from vivla.sim.env import EnvSpec, LiberoEnv
-from vivla.sim.variations import SceneEdit, slug
+from vivla.sim.variations import SceneEdit
 
 REPLAY_TOLERANCE = 1e-4   # max |state difference| between a replay and its stored episode
 
 
 class ReplayError(RuntimeError):
     """A stored episode cannot be replayed faithfully (names the store and episode)."""
+
+
+def slug(name: str) -> str:
+    """A store path as a file-name part."""
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
 
 
 def condition_seed(base: int, condition: str) -> int:
@@ -88,7 +94,7 @@ class RenderedExperts:
 
     def path(self, trial: Trial) -> Path:
         e = trial.expert
-        return (self.folder / f"{slug(trial.condition)}-{condition_hash(trial.robustness)}"
+        return (self.folder / f"{trial.condition}-{condition_hash(trial.robustness)}"
                 / f"{slug(e.store)}-e{e.episode_index:05d}.npz")
 
     def edit(self, trial: Trial) -> SceneEdit:
@@ -104,28 +110,35 @@ class RenderedExperts:
                        cameras=(self.camera,), image_size=self.sim.image_size,
                        control_freq=self.sim.control_freq, render_backend=self.sim.render_backend)
 
-    def prepare(self, trials: Iterable[Trial]) -> int:
-        """Render every missing video the trials need (one simulator per task and robot);
-        returns how many were rendered."""
-        todo: dict[Path, Trial] = {}
+    def prepare(self, trials: Iterable[Trial]) -> dict[str, str]:
+        """Render every missing video the trials need (one simulator per task and robot).
+        Returns, per trial key, why its video cannot be made (a replay that drifts): such a
+        trial is skipped with that reason, the others run."""
+        todo: dict[Path, list[Trial]] = {}
         for t in trials:
             if self.needed(t) and not self.path(t).exists():
-                todo.setdefault(self.path(t), t)
-        by_env: dict[EnvSpec, list[tuple[Path, Trial]]] = {}
-        for path, t in todo.items():
-            by_env.setdefault(self.spec(t), []).append((path, t))
+                todo.setdefault(self.path(t), []).append(t)
+        by_env: dict[EnvSpec, list[tuple[Path, list[Trial]]]] = {}
+        for path, ts in todo.items():
+            by_env.setdefault(self.spec(ts[0]), []).append((path, ts))
         bar = tqdm(total=len(todo), desc="eval_libero (expert videos re-rendered)", unit="video",
                    disable=not todo)
+        failed: dict[str, str] = {}
         for spec, jobs in by_env.items():
             with LiberoEnv(spec) as env:
-                for path, t in jobs:
-                    frames = replay(env, self.store(t.expert), t.expert.episode_index,
-                                    self.camera, self.sim.settle_steps, self.edit(t))
-                    with atomic_file(path, suffix=".npz") as tmp:
-                        np.savez_compressed(tmp, frames=frames)
+                for path, ts in jobs:
+                    t = ts[0]
+                    try:
+                        frames = replay(env, self.store(t.expert), t.expert.episode_index,
+                                        self.camera, self.sim.settle_steps, self.edit(t))
+                    except ReplayError as err:
+                        failed.update({u.key: f"condition {t.condition}: {err}" for u in ts})
+                    else:
+                        with atomic_file(path, suffix=".npz") as tmp:
+                            np.savez_compressed(tmp, frames=frames)
                     bar.update()
         bar.close()
-        return len(todo)
+        return failed
 
     def video(self, trial: Trial) -> np.ndarray:
         path = self.path(trial)
@@ -136,9 +149,28 @@ class RenderedExperts:
             return f["frames"]
 
 
+class Simulators:
+    """One ``LiberoEnv`` per spec, built on first use and closed together."""
+
+    def __init__(self):
+        self._envs: dict[EnvSpec, LiberoEnv] = {}
+
+    def __call__(self, spec: EnvSpec) -> LiberoEnv:
+        if spec not in self._envs:
+            self._envs[spec] = LiberoEnv(spec)
+        return self._envs[spec]
+
+    def __enter__(self) -> Simulators:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for env in self._envs.values():
+            env.close()
+
+
 def first_frames(trial: Trial, agent_spec: EnvSpec, camera: str, settle_steps: int,
-                 expert_frame: np.ndarray | None, rendered: RenderedExperts
-                 ) -> dict[str, np.ndarray]:
+                 expert_frame: np.ndarray | None, rendered: RenderedExperts,
+                 simulators: Simulators) -> dict[str, np.ndarray]:
     """What a trial's condition looks like, as first frames: the expert video's (and under a
     robustness condition's expert-side changes) and the agent's (and under its layout)."""
     r = trial.robustness
@@ -146,20 +178,19 @@ def first_frames(trial: Trial, agent_spec: EnvSpec, camera: str, settle_steps: i
     if expert_frame is not None:
         out["expert video"] = expert_frame
     if rendered.needed(trial):
-        with LiberoEnv(rendered.spec(trial)) as env:
-            meta = rendered.store(trial.expert).episode_meta(trial.expert.episode_index)
-            obs = env.reset(init_state_index=int(meta["vivla/init_state_index"]),
-                            seed=int(meta["vivla/seed"]), settle_steps=settle_steps,
-                            edit=rendered.edit(trial))
-            out["expert video, " + trial.condition] = obs["images"][rendered.camera]
-    with LiberoEnv(agent_spec) as env:
-        out["agent"] = env.reset(init_state_index=trial.trial, seed=trial.seed,
-                                 settle_steps=settle_steps)["images"][camera]
-        if r is not None and r.changes_agent:
-            out["agent, " + trial.condition] = env.reset(
-                init_state_index=None if trial.resamples_layout else trial.trial,
-                seed=trial.seed, settle_steps=settle_steps,
-                edit=SceneEdit(r, "agent", trial.seed))["images"][camera]
+        meta = rendered.store(trial.expert).episode_meta(trial.expert.episode_index)
+        obs = simulators(rendered.spec(trial)).reset(
+            init_state_index=int(meta["vivla/init_state_index"]), seed=int(meta["vivla/seed"]),
+            settle_steps=settle_steps, edit=rendered.edit(trial))
+        out["expert video, " + trial.condition] = obs["images"][rendered.camera]
+    env = simulators(agent_spec)
+    out["agent"] = env.reset(init_state_index=trial.trial, seed=trial.seed,
+                             settle_steps=settle_steps)["images"][camera]
+    if r is not None and r.changes_agent:
+        out["agent, " + trial.condition] = env.reset(
+            init_state_index=None if trial.resamples_layout else trial.trial,
+            seed=trial.seed, settle_steps=settle_steps,
+            edit=SceneEdit(r, "agent", trial.seed))["images"][camera]
     return out
 
 

@@ -27,7 +27,7 @@ from vivla.eval import report
 from vivla.eval.policies import make_policy, policy_fingerprint
 from vivla.eval.protocol import Expert, Trial, load_expert_table, max_steps_for, plan_trials
 from vivla.eval.records import TrialRecord, TrialRecords, condition_params, records_folder
-from vivla.eval.robustness import RenderedExperts, condition_sheet, first_frames
+from vivla.eval.robustness import RenderedExperts, Simulators, condition_sheet, first_frames
 from vivla.eval.runner import TrialResult, TrialRunner
 from vivla.sim.env import SUITE_MAX_STEPS, EnvSpec
 
@@ -135,10 +135,11 @@ def condition_picture(trials: list[Trial], agent_spec: Callable[[Trial], EnvSpec
     key = params_hash({c: [t.key, condition_params(t)] for c, t in firsts.items()})
     cached = rendered.folder / f"conditions-{key}.png"
     if not cached.exists():
-        rows = {c: first_frames(t, agent_spec(t), camera, settle_steps,
-                                None if t.expert is None else videos.stored(t.expert)[0],
-                                rendered)
-                for c, t in firsts.items()}
+        with Simulators() as simulators:
+            rows = {c: first_frames(t, agent_spec(t), camera, settle_steps,
+                                    None if t.expert is None else videos.stored(t.expert)[0],
+                                    rendered, simulators)
+                    for c, t in firsts.items()}
         condition_sheet(rows, cached)
     return write_bytes_atomic(out, cached.read_bytes())
 
@@ -153,7 +154,8 @@ def run_eval_libero(params: Params, root: Path, tracker=None,
     if not plan.trials:
         raise EvalError("eval: no trials planned (check eval.suites / eval.tasks)")
     records = TrialRecords(records_folder(root / ev.output),
-                           eval_fingerprint(params, root, experts_file))
+                           eval_fingerprint(params, root, experts_file),
+                           derived=("videos", "experts"))  # experts: re-rendered videos
     work_videos = records.root / "videos"  # beside the records; copied to report_dir at the end
     planned = {t.key: t for t in plan.trials}
     # A record whose rollout video went missing (e.g. its folder was cleaned) is run again,
@@ -173,14 +175,21 @@ def run_eval_libero(params: Params, root: Path, tracker=None,
     camera = "agentview" if "agentview" in sim.cameras else sim.cameras[0]
     rendered = RenderedExperts(root, records.root / "experts", params.sim, ev.expert_camera,
                                ev.seed)
-    rendered.prepare(todo)
+    for key, reason in rendered.prepare(todo).items():
+        done[key] = TrialRecord.of(planned[key], "skipped", reason=reason)
+        records.add(done[key])
+    todo = [t for t in todo if t.key not in done]
 
     def agent_spec(t: Trial) -> EnvSpec:
         return EnvSpec.from_params(sim, t.suite, t.task_index, ev.robot)
 
     videos = ExpertVideos(root, ev.expert_camera, rendered=rendered)
-    bar = tqdm(total=len(plan.runnable), initial=resumed, desc="eval_libero (trials)",
-               unit="trial")
+    # Before the trials: a condition the scene cannot take fails here, not in every trial.
+    conditions = condition_picture([t for t in plan.runnable if t.key not in done or done[
+        t.key].ran], agent_spec, camera, params.sim.settle_steps, videos, rendered,
+        report_dir / "conditions.png")
+    bar = tqdm(total=len(plan.runnable), initial=len(plan.runnable) - len(todo),
+               desc="eval_libero (trials)", unit="trial")
 
     def on_result(r: TrialResult) -> None:
         video = ""
@@ -228,8 +237,6 @@ def run_eval_libero(params: Params, root: Path, tracker=None,
                               report.markdown_table(summary, ev.suites, label, notes))
     plot = report.bar_plot(summary, ev.suites, report_dir / "success.png",
                            f"LIBERO success, {label}")
-    conditions = condition_picture(plan.runnable, agent_spec, camera, params.sim.settle_steps,
-                                   videos, rendered, report_dir / "conditions.png")
     require_measurement(summary, records.dir)
     if tracker is not None:
         tracker.log_artifact(table)

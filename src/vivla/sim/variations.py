@@ -11,7 +11,6 @@ functions: it picks its GL backend from MUJOCO_GL when first imported, which Lib
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -91,17 +90,20 @@ def move_camera(model: mujoco.MjModel, change: CameraChangeParams) -> None:
 
 
 def relight(model: mujoco.MjModel, change: LightingChangeParams, rng: np.random.Generator) -> None:
-    """Scale and offset every light's diffuse colour (and the headlight's), then noise."""
+    """The diffuse and ambient colours of every light and the headlight scaled and offset,
+    the diffuse ones then noised (``LightingChangeParams``)."""
 
-    def adjusted(diffuse: np.ndarray) -> np.ndarray:
-        out = np.clip(diffuse * change.scale + change.offset, 0.0, 1.0)
-        return np.clip(out * (1.0 + change.noise * rng.standard_normal(out.shape)), 0.0, 1.0)
+    def shifted(colour: np.ndarray) -> np.ndarray:
+        return np.clip(np.asarray(colour) * change.scale + change.offset, 0.0, 1.0)
 
-    model.light_diffuse[:] = adjusted(model.light_diffuse)
-    model.light_ambient[:] = np.clip(model.light_ambient + max(change.offset, 0.0), 0.0, 1.0)
+    def noised(colour: np.ndarray) -> np.ndarray:
+        return np.clip(colour * (1.0 + change.noise * rng.standard_normal(colour.shape)), 0, 1)
+
+    model.light_diffuse[:] = noised(shifted(model.light_diffuse))
+    model.light_ambient[:] = shifted(model.light_ambient)
     head = model.vis.headlight
-    head.diffuse = adjusted(np.asarray(head.diffuse))
-    head.ambient = np.clip(np.asarray(head.ambient) * change.scale + change.offset, 0.0, 1.0)
+    head.diffuse = noised(shifted(head.diffuse))
+    head.ambient = shifted(head.ambient)
 
 
 def retexture(sim, textures: dict[str, str], material_rgba: dict[str, tuple[float, ...]]) -> None:
@@ -122,14 +124,20 @@ def retexture(sim, textures: dict[str, str], material_rgba: dict[str, tuple[floa
         model.mat_rgba[_id(model, mujoco.mjtObj.mjOBJ_MATERIAL, material, "material")] = rgba
 
 
-def distractors(problem_env) -> list[str]:
-    """Objects of a LIBERO scene that neither the goal nor ``obj_of_interest`` names
-    (a region ``<object>_<region>`` names its object)."""
+def distractors(problem_env, instruction: str) -> list[str]:
+    """Objects of a LIBERO scene that neither the goal, ``obj_of_interest`` nor the
+    instruction names (a region ``<object>_<region>`` names its object; the instruction
+    names an object by its category's last word, e.g. the ramekin of libero_spatial's
+    "between the plate and the ramekin")."""
     goal = problem_env.parsed_problem["goal_state"]
     words = {w for pred in goal for w in _flatten(pred)} | set(problem_env.obj_of_interest)
-    named = {o for o in problem_env.objects_dict
-             if any(w == o or w.startswith(o + "_") for w in words)}
-    return [o for o in problem_env.objects_dict if o not in named]
+    text = instruction.lower()
+
+    def named(o: str) -> bool:
+        noun = o.rsplit("_", 1)[0].split("_")[-1].rstrip("s")  # cookies_1 -> cookie
+        return any(w == o or w.startswith(o + "_") for w in words) or noun in text
+
+    return [o for o in problem_env.objects_dict if not named(o)]
 
 
 def _flatten(pred) -> list[str]:
@@ -139,11 +147,14 @@ def _flatten(pred) -> list[str]:
 
 
 def remove_objects(problem_env, names: list[str]) -> None:
-    """Take objects out of the scene: invisible, without collision, held far above it."""
+    """Take objects out of the scene: invisible, without collision, parked far above it and
+    held there by an upward force equal to their weight (``xfrc_applied`` lasts until the
+    data is reset; MuJoCo's ``body_gravcomp`` is fixed when the model is compiled)."""
     import mujoco
 
     sim = problem_env.sim
     model = sim.model._model
+    data = sim.data._data
     for k, name in enumerate(names):
         obj = problem_env.objects_dict[name]
         root = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, obj.root_body)
@@ -152,15 +163,24 @@ def remove_objects(problem_env, names: list[str]) -> None:
             if model.geom_bodyid[g] in subtree:
                 model.geom_rgba[g, 3] = 0.0
                 model.geom_contype[g] = model.geom_conaffinity[g] = 0
-        model.body_gravcomp[subtree] = 1.0
+        for b in subtree:
+            data.xfrc_applied[b] = [0, 0, -model.body_mass[b] * model.opt.gravity[2], 0, 0, 0]
         sim.data.set_joint_qpos(obj.joints[-1], np.array([0.0, 0.0, PARKING_Z + k, 1, 0, 0, 0]))
         sim.data.set_joint_qvel(obj.joints[-1], np.zeros(6))
     sim.forward()
 
 
-def shuffle_objects(problem_env, rng: np.random.Generator) -> None:
+SHUFFLE_SUITES = ("libero_object",)  # every object on the one floor
+
+
+def shuffle_objects(problem_env, suite: str, rng: np.random.Generator) -> None:
     """Permute the objects' horizontal positions (heights and orientations stay): every
-    object moves (a cyclic shift of a random order)."""
+    object moves (a cyclic shift of a random order). Only where all objects stand on one
+    floor: in the table suites an object would land inside a cabinet or on a stove, and a
+    spatial instruction ("the bowl next to the plate") would name another object."""
+    if suite not in SHUFFLE_SUITES:
+        raise VariationError(f"layout.shuffle: {suite} is not supported (objects rest on "
+                             f"fixtures); supported: {', '.join(SHUFFLE_SUITES)}")
     sim = problem_env.sim
     joints = [problem_env.objects_dict[n].joints[-1] for n in problem_env.objects_dict]
     poses = [sim.data.get_joint_qpos(j).copy() for j in joints]
@@ -207,21 +227,17 @@ class SceneEdit:
             retexture(env.sim, c.textures, c.material_rgba)
         elif c.layout is not None:
             if c.layout.shuffle:
-                shuffle_objects(env.robosuite_env, rng)
+                shuffle_objects(env.robosuite_env, env.spec.suite, rng)
             if c.layout.remove_distractors:
-                remove_objects(env.robosuite_env, self._chosen(env.robosuite_env, c.layout, rng))
+                remove_objects(env.robosuite_env, self._chosen(env, c.layout, rng))
         env.sim.forward()
 
     @staticmethod
-    def _chosen(problem_env, layout: LayoutChangeParams, rng: np.random.Generator) -> list[str]:
-        pool = distractors(problem_env)
+    def _chosen(env, layout: LayoutChangeParams, rng: np.random.Generator) -> list[str]:
+        pool = distractors(env.robosuite_env, env.task.language)
         if layout.remove_distractors > len(pool):
             raise VariationError(f"layout.remove_distractors = {layout.remove_distractors}, but "
-                                 f"the scene has {len(pool)} distractor(s): {', '.join(pool)}")
+                                 f"{env.spec.suite} task {env.spec.task_index} has "
+                                 f"{len(pool)} distractor(s): {', '.join(pool)}")
         picked = rng.choice(len(pool), size=layout.remove_distractors, replace=False)
         return sorted(pool[i] for i in picked)
-
-
-def slug(name: str) -> str:
-    """A condition name as a file-name part."""
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
