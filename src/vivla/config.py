@@ -506,7 +506,8 @@ class LayoutChangeParams(StrictModel):
 
     resample: bool = Field(default=False, description="Objects placed by LIBERO's placement "
                            "sampler with the trial's seed instead of the fixed init_states[i] "
-                           "(its regions are small: in libero_object objects move ~1-2 cm).")
+                           "(its regions are small: in libero_object objects moved at most "
+                           "1.7 cm between two seeds).")
     shuffle: bool = Field(default=False, description="The objects' floor / table positions "
                           "permuted (each keeps its height and orientation), with the trial's "
                           "seed: another arrangement of the same objects.")
