@@ -11,9 +11,7 @@ before the trials start and kept beside the trial records (a rerun reuses them).
 
 from __future__ import annotations
 
-import hashlib
 import io
-import json
 import re
 import zlib
 from collections.abc import Iterable
@@ -23,7 +21,7 @@ import numpy as np
 from tqdm import tqdm
 
 from vivla.atomic import atomic_file, write_bytes_atomic
-from vivla.config import RobustnessConditionParams, SimParams
+from vivla.config import SimParams, params_hash
 from vivla.data import schema
 from vivla.data.store import EpisodeStore
 from vivla.eval.protocol import Expert, Trial
@@ -46,11 +44,6 @@ def condition_seed(base: int, condition: str) -> int:
     """Seed of a condition's expert-side edit: one scene per condition (lighting noise
     included), the same for every trial, so the condition is one fixed variant."""
     return zlib.crc32(f"{base}/robustness/{condition}".encode())
-
-
-def condition_hash(robustness: RobustnessConditionParams) -> str:
-    return hashlib.sha256(json.dumps(robustness.model_dump(mode="json"),
-                                     sort_keys=True).encode()).hexdigest()[:10]
 
 
 def replay(env: LiberoEnv, store: EpisodeStore, episode_index: int, camera: str,
@@ -94,7 +87,7 @@ class RenderedExperts:
 
     def path(self, trial: Trial) -> Path:
         e = trial.expert
-        return (self.folder / f"{trial.condition}-{condition_hash(trial.robustness)}"
+        return (self.folder / f"{trial.condition}-{params_hash(trial.robustness)}"
                 / f"{slug(e.store)}-e{e.episode_index:05d}.npz")
 
     def edit(self, trial: Trial) -> SceneEdit:
