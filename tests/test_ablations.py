@@ -83,6 +83,7 @@ def runs_of(log: Path) -> list[str]:
 
 
 @pytest.mark.slow
+@pytest.mark.usefixtures("prefect_server")
 def test_a_sweep_runs_as_experiments_reuses_the_run_cache_and_fills_mlflow(toy_repo, monkeypatch):
     import mlflow
 
@@ -141,6 +142,7 @@ def test_a_sweep_runs_as_experiments_reuses_the_run_cache_and_fills_mlflow(toy_r
 
 
 @pytest.mark.slow
+@pytest.mark.usefixtures("prefect_server")
 def test_a_failing_variant_is_recorded_and_the_others_still_run(toy_repo, monkeypatch):
     repo, log = toy_repo
     monkeypatch.setenv("PATH", f"{BIN}{os.pathsep}{os.environ['PATH']}")
@@ -173,6 +175,7 @@ SLICE = [  # one seen task, a Panda agent episode and a UR5e expert one, a few t
 
 @pytest.mark.sim
 @pytest.mark.timeout(3600)  # 13 variants, about 11 distinct configurations, then a second run
+@pytest.mark.usefixtures("prefect_server")
 def test_every_sweep_of_the_project_runs_end_to_end_on_a_slice(tmp_path, monkeypatch):
     """The project's own dvc.yaml and sweeps, at a slice of the tiny scale: every variant
     gets its row, and a second run of the flow runs no stage."""

@@ -52,6 +52,7 @@ def test_project_dag_has_the_demos_stage():
 
 
 @pytest.mark.slow
+@pytest.mark.usefixtures("prefect_server")
 def test_flow_runs_the_stages_through_dvc(dvc_project, tmp_path_factory, monkeypatch):
     monkeypatch.setenv("PATH", f"{Path(DVC).parent}{os.pathsep}{os.environ['PATH']}")
     done = reproduce(repo_dir=str(dvc_project))
@@ -105,6 +106,7 @@ def timed_project(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.usefixtures("prefect_server")
 def test_independent_stages_run_one_at_a_time_and_a_stage_times_out(timed_project, monkeypatch):
     import time
 
