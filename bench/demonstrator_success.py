@@ -40,7 +40,7 @@ def run_task(suite: str, task: int, trials: int, robot: str, seed: int, max_step
     from vivla.sim.env import SUITE_MAX_STEPS, EnvSpec, LiberoEnv
 
     env = LiberoEnv(EnvSpec(suite, task, robot=robot, image_size=image_size))
-    noise = (DemoNoiseParams(approach_offset_m=0.0, grasp_offset_m=0.0, speed_scale=0.0, action_noise=0.0)
+    noise = (DemoNoiseParams(approach_offset_m=0.0, grasp_offset_m=0.0, speed_scale=0.0)
              if no_noise else DemoNoiseParams())
     demo = ScriptedDemonstrator(env, noise, np.random.default_rng([seed, task]))
     limit = max_steps or SUITE_MAX_STEPS[suite]

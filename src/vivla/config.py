@@ -72,8 +72,16 @@ class DemoNoiseParams(StrictModel):
         default=0.004, description="Std of the horizontal grasp-point offset (m).")
     speed_scale: Annotated[float, Field(ge=0.0, le=0.9)] = Field(
         default=0.15, description="Speed is multiplied by 1 + U(-s, s) per episode.")
-    action_noise: NonNegFloat = Field(
-        default=0.0, description="Std of Gaussian noise added to arm actions at each step.")
+    perturb_every_steps: NonNegFloat = Field(
+        default=0.0, description="Recovery data (DART-style): mean steps between perturbations "
+        "while the gripper is open, 0 = none. A perturbation sends a push in a random direction "
+        "instead of the demonstrator's action; the stored actions stay the demonstrator's own, "
+        "so the episode shows how to recover. Agent episodes only: expert videos are replayed "
+        "from their stored actions.")
+    perturb_steps: PosInt = Field(default=8, description="Length of one perturbation (steps).")
+    perturb_magnitude: Annotated[float, Field(gt=0.0, le=1.0)] = Field(
+        default=0.5, description="Translation action of a perturbation (|action| = 1 is 5 cm "
+        "per step commanded); horizontal or upward, never into the table.")
 
 
 class DemoRobotParams(StrictModel):

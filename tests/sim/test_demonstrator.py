@@ -52,6 +52,32 @@ def test_recording_continues_after_success_through_the_release(env):
     assert longer.actions[-1, 6] == -1.0  # the gripper was opened: the object was released
 
 
+def test_perturbed_demo_stores_the_corrections_and_still_succeeds(env, monkeypatch):
+    from vivla.sim.demonstrator import ScriptedDemonstrator, run_demo
+
+    plain = run_demo(env, ScriptedDemonstrator(env, rng=np.random.default_rng(3)),
+                     init_state_index=2, seed=3, max_steps=280)
+    sent = []
+    step = env.step
+    monkeypatch.setattr(env, "step", lambda a: sent.append(a.copy()) or step(a))
+    noise = DemoNoiseParams(perturb_every_steps=15, perturb_steps=8, perturb_magnitude=0.5)
+    pushed = run_demo(env, ScriptedDemonstrator(env, noise, np.random.default_rng(3)),
+                      init_state_index=2, seed=3, max_steps=280)
+    sent = np.stack(sent)
+    assert not plain.perturbed.any()
+    assert pushed.success and env.check_success()
+    assert 8 <= pushed.perturbed.sum() < pushed.steps / 2
+    # the stored actions are the demonstrator's, sent except during a push
+    np.testing.assert_array_equal(sent[~pushed.perturbed], pushed.actions[~pushed.perturbed])
+    p = pushed.perturbed
+    assert np.abs(sent[p, :3] - pushed.actions[p, :3]).max(axis=1).min() > 0
+    np.testing.assert_array_equal(sent[p, 3:], pushed.actions[p, 3:])  # rotation, gripper
+    i = int(np.argmax(p))  # the first push moved the arm
+    assert p[i:i + 8].all()
+    assert np.linalg.norm(pushed.states[i + 8, :3] - pushed.states[i, :3]) > 0.02
+    assert pushed.steps > plain.steps  # recovering costs steps
+
+
 def test_unsupported_goal_names_the_predicate(env, monkeypatch):
     from vivla.sim.demonstrator import ScriptedDemonstrator, UnsupportedTaskError
 

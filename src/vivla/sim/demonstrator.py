@@ -814,6 +814,8 @@ class ScriptedDemonstrator:
         self._prev_eef: np.ndarray | None = None
         self.ctx: PlanContext | None = None
         self.phase_log: list[tuple[str, int, float]] = []
+        self._push_left = 0
+        self._push = np.zeros(3)
 
     # -- public API -----------------------------------------------------------------------
     def reset(self) -> None:
@@ -830,6 +832,7 @@ class ScriptedDemonstrator:
         self._gripper = GRIP_OPEN
         self._prev_eef = scene.eef_pos()
         self.phase_log = []
+        self._push_left = 0
         self._advance()
 
     @property
@@ -870,6 +873,24 @@ class ScriptedDemonstrator:
             err = np.array([err[0], err[1], 0.0])
         return self._action(err, vel, rerr, ph)
 
+    def executed(self, action: np.ndarray) -> np.ndarray:
+        """The action to send for ``act()``'s ``action``: itself, or during a perturbation
+        (``noise.perturb_*``) a push that the following actions correct. The caller stores
+        ``action``, so an episode teaches the way back (DART-style recovery data)."""
+        n = self.noise
+        if self._push_left == 0 and n.perturb_every_steps > 0 and self._phase is not None \
+                and self._phase.gripper == GRIP_OPEN and self.rng.random() < 1 / n.perturb_every_steps:
+            d = self.rng.normal(size=3)
+            d[2] = abs(d[2])  # horizontal or up: a push into the table could break the scene
+            self._push = n.perturb_magnitude * d / np.linalg.norm(d)
+            self._push_left = n.perturb_steps
+        if self._push_left == 0:
+            return action
+        self._push_left -= 1
+        sent = action.copy()
+        sent[:3] = self._push
+        return sent
+
     # -- internals ------------------------------------------------------------------------
     def _advance(self, err: float = 0.0) -> None:
         if self._phase is not None:  # (name, steps, final position error) for diagnostics
@@ -890,8 +911,6 @@ class ScriptedDemonstrator:
         if peak > limit:   # scale, not clip per axis, so the path stays straight
             arm[:3] *= limit / peak
         arm[3:] = np.clip(self.ROT_GAIN * rerr / ROT_SCALE, -1.0, 1.0)
-        if self.noise.action_noise > 0:
-            arm += self.rng.normal(0.0, self.noise.action_noise, 6)
         action = np.concatenate([np.clip(arm, -1.0, 1.0), [ph.gripper]])
         return action.astype(np.float32)
 
@@ -904,7 +923,8 @@ class ScriptedDemonstrator:
 class DemoResult:
     frames: dict[str, np.ndarray]   # camera -> (T, H, W, 3) uint8, observation before action t
     states: np.ndarray              # (T, 8) float32
-    actions: np.ndarray             # (T, 7) float32, as sent
+    actions: np.ndarray             # (T, 7) float32, the demonstrator's (sent unless perturbed)
+    perturbed: np.ndarray           # (T,) bool, a perturbation was sent instead
     success: bool
     steps: int
     seconds: float
@@ -927,7 +947,7 @@ def run_demo(env: LiberoEnv, demonstrator: ScriptedDemonstrator, init_state_inde
     obs = env.reset(init_state_index=init_state_index, seed=seed, settle_steps=settle_steps)
     demonstrator.reset()
     frames: dict[str, list[np.ndarray]] = {cam: [] for cam in obs["images"]}
-    states, actions = [], []
+    states, actions, perturbed = [], [], []
     success = False
     succeeded_at = None
     for _ in range(max_steps + post_success_steps):
@@ -938,7 +958,9 @@ def run_demo(env: LiberoEnv, demonstrator: ScriptedDemonstrator, init_state_inde
             frames[cam].append(img)
         states.append(obs["state"])
         actions.append(action)
-        obs, success = env.step(action)
+        sent = demonstrator.executed(action)
+        perturbed.append(sent is not action)
+        obs, success = env.step(sent)
         if success and succeeded_at is None:
             succeeded_at = len(actions)
         if succeeded_at is not None and (
@@ -951,6 +973,7 @@ def run_demo(env: LiberoEnv, demonstrator: ScriptedDemonstrator, init_state_inde
                 for cam, f in frames.items()},
         states=np.asarray(states, dtype=np.float32).reshape(steps, 8),
         actions=np.asarray(actions, dtype=np.float32).reshape(steps, 7),
+        perturbed=np.asarray(perturbed, dtype=bool),
         success=bool(success),
         steps=steps,
         seconds=time.perf_counter() - t0,

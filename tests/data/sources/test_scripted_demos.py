@@ -162,6 +162,18 @@ def test_jobs_cover_every_robot_and_task_longest_suite_first():
     assert {j.max_steps for j in jobs if j.spec.suite == "libero_object"} == {400}
 
 
+def test_only_agent_episodes_are_perturbed():
+    from vivla.config import parse_params
+
+    # an expert's video is re-rendered by replaying its stored actions, which a push breaks
+    params = parse_params({"demos": {"tasks": [0], "noise": {"perturb_every_steps": 30},
+                                     "robots": [{"robot": "Panda"},
+                                                {"robot": "UR5e", "role": "expert"}]}})
+    noise = {j.role: j.noise for j in scripted_demos.demo_jobs(params, Path("/tmp/x"))}
+    assert noise["agent"].perturb_every_steps == 30 and noise["expert"].perturb_every_steps == 0
+    assert noise["expert"].approach_offset_m == noise["agent"].approach_offset_m
+
+
 @pytest.mark.sim
 def test_changed_demonstrator_code_discards_the_partial_attempts(tmp_path, monkeypatch):
     from vivla.sim.demonstrator import UnsupportedTaskError

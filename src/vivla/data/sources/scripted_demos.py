@@ -65,6 +65,7 @@ class AttemptRecord:
     steps: int
     seconds: float
     error: str = ""
+    perturbed_steps: int = 0   # steps that sent a perturbation (``demos.noise.perturb_*``)
 
 
 def attempt_seed(base: int, suite: str, task: int, attempt: int, robot: str = "Panda") -> int:
@@ -125,7 +126,8 @@ def record_task(job: TaskJob) -> list[AttemptRecord]:
             env = None
             continue
         rec = AttemptRecord(key, job.spec.robot, suite, task, k, init_index, seed,
-                            bool(result.success), int(result.steps), float(result.seconds))
+                            bool(result.success), int(result.steps), float(result.seconds),
+                            perturbed_steps=int(result.perturbed.sum()))
         if result.success:
             episode = Episode(
                 task=env.task.language,
@@ -152,12 +154,20 @@ def demo_jobs(params: Params, root: Path) -> list[TaskJob]:
                 episodes=r.episodes_per_task, max_attempts=d.max_attempts_per_task,
                 first_init_state=r.first_init_state,
                 max_steps=d.max_steps_for(suite), settle_steps=params.sim.settle_steps,
-                seed=d.seed, noise=d.noise, post_success_steps=d.post_success_steps,
+                seed=d.seed, noise=demo_noise(d.noise, r.role),
+                post_success_steps=d.post_success_steps,
                 store=str(root / d.output), fps=float(params.sim.control_freq))
         for r in d.robots for suite in d.suites for t in tasks
     ]
     # Longest first (libero_10 chains several skills) so no worker idles at the end.
     return sorted(jobs, key=lambda j: j.spec.suite != "libero_10")
+
+
+def demo_noise(noise: DemoNoiseParams, role: str) -> DemoNoiseParams:
+    """An expert's episode is replayed from its stored actions (the robustness conditions
+    re-render it), so only agent episodes get perturbations, whose stored actions are not
+    the ones sent."""
+    return noise if role == "agent" else noise.model_copy(update={"perturb_every_steps": 0.0})
 
 
 def demo_code_fingerprint() -> str:
@@ -206,6 +216,9 @@ def summarize(records: list[AttemptRecord], workers: int, wall_seconds: float,
         "attempts": n,
         "episodes_kept": store_summary["episodes"],
         "frames": store_summary["frames"],
+        # share of the kept episodes' steps whose sent action was a perturbation
+        "perturbed_step_share": sum(r.perturbed_steps for r in records if r.success)
+        / max(sum(r.steps for r in records if r.success), 1),
         "seconds_per_episode": float(np.mean([r.seconds for r in records])) if n else 0.0,
         "wall_seconds": wall_seconds,
         "wall_seconds_per_attempt": wall_seconds / max(n, 1),
