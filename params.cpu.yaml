@@ -38,7 +38,7 @@ demos:                        # stage `demos`: scripted privileged demonstrator
     approach_offset_m: 0.01
     grasp_offset_m: 0.004
     speed_scale: 0.15
-    perturb_every_steps: 0      # recovery data: mean steps between pushes (0 = none)
+    perturb_every_steps: 30     # recovery data: mean steps between pushes (0 = none); run 5
     perturb_steps: 8            # length of one push
     perturb_magnitude: 0.5      # its translation action (1 = 5 cm/step)
   output: data/demos
