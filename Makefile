@@ -19,7 +19,7 @@ setup: ## install everything (idempotent; fast when up to date)
 
 TEST_WORKERS ?= 2
 test: $(STAMP) ## run the whole test suite, TEST_WORKERS processes at once (one thread each)
-	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist worksteal
+	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist worksteal --durations=15
 
 test-fast: $(STAMP) ## tests that need no simulator and take seconds
 	$(BIN)/python -m pytest -q -m "not sim and not slow"
