@@ -258,6 +258,13 @@ tracking:                     # MLflow (MLFLOW_TRACKING_URI overrides tracking_u
   artifact_dir: mlartifacts
   enabled: true
 
+cluster:                      # where demos / eval_libero run their simulators (README "Scaling out")
+  backend: local              # local: worker processes here; ray: actors on a Ray cluster
+  address: null               # ray: null starts a local Ray; auto joins `ray start`'s cluster
+  num_cpus: null              # a local Ray's CPUs (null: all)
+  policy_gpus: 0              # GPUs of the evaluation's policy service (ray)
+  lost_worker_retries: 1      # a job whose worker died reruns this often, then is an error
+
 ablations:                    # sweeps of the paper's experiments, run by flows/ablations.py:
                               # sweep -> variant -> overrides (as `vivla -s` takes them);
                               # the first variant is the reference (this file's defaults)

@@ -15,3 +15,29 @@ def prefect_server():
     # None: wait as long as PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS (flows/ sets 120 s)
     with prefect_test_harness(server_startup_timeout=None):
         yield
+
+
+@pytest.fixture
+def kill_on_signal(tmp_path):
+    """A thread that SIGKILLs the process whose pid a job writes to ``tmp_path / "pid"`` (a
+    lost worker, as a dead node or the OOM killer leaves it). Yields a list that holds True
+    once it has killed; the test joins the thread when the fixture ends."""
+    import os
+    import signal
+    import threading
+    import time
+
+    killed: list[bool] = []
+
+    def kill_when_told():
+        deadline = time.monotonic() + 120
+        while not (tmp_path / "pid").exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        if (tmp_path / "pid").exists():
+            os.kill(int((tmp_path / "pid").read_text()), signal.SIGKILL)
+            killed.append(True)
+
+    thread = threading.Thread(target=kill_when_told, daemon=True)
+    thread.start()
+    yield killed
+    thread.join(timeout=1)

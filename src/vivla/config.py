@@ -685,6 +685,26 @@ class TrackingParams(StrictModel):
     enabled: bool = Field(default=True, description="Set false to run stages without MLflow.")
 
 
+class ClusterParams(StrictModel):
+    """Where the simulation stages (`demos`, `eval_libero`) run their simulators. Not part of
+    any stage's fingerprint: both backends give the same records."""
+
+    backend: Literal["local", "ray"] = Field(
+        default="local", description="local: worker processes on this machine; ray: Ray "
+        "actors and tasks on a Ray cluster (`workers` of each stage = simulators at once).")
+    address: str | None = Field(
+        default=None, description="ray only: null starts a local Ray for the run; 'auto' joins "
+        "the cluster this machine belongs to (`ray start --head` / `--address`); or "
+        "'ray://<head>:10001' (Ray client).")
+    num_cpus: PosInt | None = Field(
+        default=None, description="CPUs of a local Ray started for the run (null: all).")
+    policy_gpus: Annotated[float, Field(ge=0.0)] = Field(
+        default=0.0, description="GPUs the evaluation's policy service asks Ray for (0: CPU).")
+    lost_worker_retries: Annotated[int, Field(ge=0)] = Field(
+        default=1, description="A job (a trial, a task of demos) whose worker died reruns this "
+        "many times before it counts as an error; a hung one is killed and not rerun.")
+
+
 class Params(StrictModel):
     """The whole ``params.yaml``: one section per stage plus shared settings."""
 
@@ -701,6 +721,7 @@ class Params(StrictModel):
     policy: PolicyParams = PolicyParams()
     eval: EvalParams = EvalParams()
     tracking: TrackingParams = TrackingParams()
+    cluster: ClusterParams = ClusterParams()
     ablations: dict[str, dict[str, list[str]]] = Field(
         default_factory=dict, description="Named sweeps (the paper's Table 4 and its language / "
         "video table): sweep -> variant -> param overrides (`key.path=value`, as `vivla -s` "

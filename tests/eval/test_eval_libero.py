@@ -115,6 +115,30 @@ def test_interrupted_evaluation_resumes_and_gives_the_same_table(tmp_path):
         full_root / "reports/eval_libero/table.md").read_text()
 
 
+def test_the_ray_backend_gives_the_records_of_local_workers(tmp_path):
+    """cluster.backend ray: a local Ray of 2 CPUs, simulator actors, the policy in one actor."""
+    experts = [{"robot": "Panda", "init": 9}, {"robot": "Panda", "init": 8}]
+    params = eval_params(trials_per_task=3, max_steps=20)
+    on_ray = params.model_copy(update={"cluster": params.cluster.model_copy(
+        update={"backend": "ray", "num_cpus": 2})})
+    runs = {}
+    for name, p in (("local", params), ("ray", on_ray)):
+        root = make_expert_project(tmp_path / name, experts)
+        runs[name] = (root, run_eval_libero(p, root))
+    (local_root, local), (ray_root, remote) = runs["local"], runs["ray"]
+    assert remote["trials_run"] == 3 and remote["errors"] == 0, remote["failures"]
+    assert {k: remote[k] for k in STABLE} == {k: local[k] for k in STABLE}
+
+    def records(root):
+        return sorted((json.loads(p.read_text()) | {"seconds": 0}
+                       for p in (root / "data/eval_libero/trials").glob("*.json")),
+                      key=lambda d: d["key"])
+
+    assert records(ray_root) == records(local_root)
+    assert remote["throughput"]["backend"] == "ray"
+    assert remote["throughput"]["policy_service"]["calls"] == remote["throughput"]["policy_calls"]
+
+
 def test_a_simulator_error_fails_one_trial_and_the_run_goes_on(caplog):
     def trial(i):
         return Trial("libero_object", 0, "seen", i, "no_video", "none", seed=i, max_steps=5)
@@ -153,7 +177,7 @@ class DyingController:
         return act
 
 
-def test_a_dead_worker_fails_its_trial_and_is_replaced():
+def test_a_worker_that_dies_again_in_the_rerun_fails_its_trial_and_is_replaced():
     results = []
     runner = TrialRunner(DyingController(), lambda t: EnvSpec("libero_object", 0,
                                                               cameras=("agentview",),
@@ -162,7 +186,8 @@ def test_a_dead_worker_fails_its_trial_and_is_replaced():
     runner.run([Trial("libero_object", 0, "seen", i, "no_video", "none", seed=s, max_steps=3)
                 for i, s in ((0, 7), (1, 1))], results.append)
     assert results[0].status == "error"
-    assert "worker process died (exit code 3) during step" in results[0].reason
+    # it reran once (cluster.lost_worker_retries) in a fresh worker, which died the same way
+    assert results[0].reason == "worker process died (exit code 3) during step (2 attempts)"
     assert results[1].status == "failure" and results[1].steps == 3
     assert not mp.active_children()
 

@@ -11,6 +11,7 @@ import hashlib
 import shutil
 from collections import OrderedDict
 from collections.abc import Callable
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -25,10 +26,12 @@ from vivla.data.split import TaskSplit
 from vivla.data.store import EpisodeStore, StoreError
 from vivla.eval import report
 from vivla.eval.policies import make_policy, policy_fingerprint
+from vivla.eval.policy_service import RemotePolicy, serve_policy
 from vivla.eval.protocol import Expert, Trial, load_expert_table, max_steps_for, plan_trials
 from vivla.eval.records import TrialRecord, TrialRecords, condition_params, records_folder
 from vivla.eval.robustness import RenderedExperts, Simulators, condition_sheet, first_frames
 from vivla.eval.runner import TrialResult, TrialRunner
+from vivla.sim.cluster import ray_session
 from vivla.sim.env import SUITE_MAX_STEPS, EnvSpec
 
 PolicyFactory = Callable[[EvalPolicyParams, Path, int], Any]
@@ -208,17 +211,23 @@ def run_eval_libero(params: Params, root: Path, tracker=None,
             tracker.log_metrics({"trials_done": len(ran), "success_rate_so_far":
                                  sum(d.success for d in ran) / max(len(ran), 1)}, step=len(ran))
 
-    stats = None
+    stats = service = None
+    cluster = params.cluster
     if todo:
-        factory = policy_factory or make_policy
-        policy = factory(ev.policy, root, ev.seed)
-        missing = [c for c in getattr(policy, "cameras", ()) if c not in sim.cameras]
-        if missing:
-            raise EvalError(f"eval.cameras: the policy reads cameras {list(policy.cameras)} but "
-                            f"the evaluation renders {list(sim.cameras)}; add {missing}")
-        runner = TrialRunner(policy, agent_spec, ev.workers, params.sim.settle_steps, videos, camera,
-                             ev.worker_timeout_s)
-        stats = runner.run(todo, on_result)
+        with ray_session(cluster) if cluster.backend == "ray" else nullcontext():
+            if cluster.backend == "ray" and policy_factory is None:
+                policy = serve_policy(ev.policy, root, ev.seed, cluster.policy_gpus)
+            else:
+                policy = (policy_factory or make_policy)(ev.policy, root, ev.seed)
+            missing = [c for c in getattr(policy, "cameras", ()) if c not in sim.cameras]
+            if missing:
+                raise EvalError(f"eval.cameras: the policy reads cameras {list(policy.cameras)} "
+                                f"but the evaluation renders {list(sim.cameras)}; add {missing}")
+            runner = TrialRunner(policy, agent_spec, ev.workers, params.sim.settle_steps, videos,
+                                 camera, ev.worker_timeout_s, backend=cluster.backend,
+                                 lost_worker_retries=cluster.lost_worker_retries)
+            stats = runner.run(todo, on_result)
+            service = policy.stats() if isinstance(policy, RemotePolicy) else None
     bar.close()
 
     records.export([t.key for t in plan.trials], root / ev.output)
@@ -256,7 +265,9 @@ def run_eval_libero(params: Params, root: Path, tracker=None,
         "split": TaskSplit(params.split).record(),
         "trials_resumed": resumed,
         "trials_this_run": len(todo),
-        "throughput": stats.as_dict() if stats is not None else {},
+        "throughput": ({**stats.as_dict(), "backend": cluster.backend}
+                       | ({"policy_service": service} if service else {}))
+        if stats is not None else {},
         "table": str(table.relative_to(root)),
         "plot": str(plot.relative_to(root)),
         "conditions_picture": str(conditions.relative_to(root)),

@@ -281,7 +281,7 @@ def run_demos(params: Params, root: Path, tracker=None) -> dict[str, Any]:
     t0 = time.perf_counter()
     records: list[AttemptRecord] = []
     bar = tqdm(total=len(jobs), desc="demos (tasks)", unit="task")
-    for job, recs in run_jobs(record_task, jobs, d.workers):
+    for job, recs in run_jobs(record_task, jobs, d.workers, params.cluster):
         records.extend(recs)
         ok = sum(r.success for r in recs)
         bar.set_postfix_str(f"{job.spec.robot} {job.spec.suite}/{job.spec.task_index}: "
