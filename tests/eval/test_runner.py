@@ -50,7 +50,7 @@ def test_trials_on_ray_are_the_trials_of_local_workers(local_ray):
     assert {r.status for r in remote} == {"failure"} and stats.env_steps == 15
     served = policy.stats()   # every call of the runner went to the service, whole batches
     assert served["calls"] == stats.policy_calls
-    assert served["mean_batch"] * served["calls"] == stats.batched_slots
+    assert served["mean_batch"] * served["calls"] == pytest.approx(stats.batched_slots)
 
 
 class KilledOnce:
