@@ -160,7 +160,8 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def _two_process_pretrain(project: Path, tmp_path: Path, name: str, **pretrain) -> Path:
+def _two_process_pretrain(project: Path, tmp_path: Path, name: str, nodes: int = 1,
+                          **pretrain) -> Path:
     import yaml
 
     root = _copy(project, tmp_path / name)
@@ -172,13 +173,21 @@ def _two_process_pretrain(project: Path, tmp_path: Path, name: str, **pretrain) 
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(Path(__file__).parents[2] / "src")}
     # torchrun starts the two processes; Accelerator sees RANK / WORLD_SIZE and runs over
     # gloo (`accelerate launch --cpu` would need mpirun for several CPU processes).
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
-           "--master_port", str(free_port()), "-m", "vivla.cli", "-p", str(params_file),
-           "pretrain"]
-    r = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, timeout=900)
-    assert r.returncode == 0, r.stderr[-3000:]
+    # nodes=2: the README's multi-node launch, two "nodes" of one process each on this
+    # machine, meeting at node 0's address (another machine's in a real cluster)
+    port = str(free_port())
+    launches = [[sys.executable, "-m", "torch.distributed.run", "--nnodes", str(nodes),
+                 "--node_rank", str(k), "--nproc_per_node", str(2 // nodes),
+                 "--master_addr", "127.0.0.1", "--master_port", port, "-m", "vivla.cli",
+                 "-p", str(params_file), "pretrain"] for k in range(nodes)]
+    procs = [subprocess.Popen(cmd, cwd=root, env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for cmd in launches]
+    outs = [p.communicate(timeout=900) for p in procs]
+    for p, (_, err) in zip(procs, outs, strict=True):
+        assert p.returncode == 0, err[-3000:]
+    log = outs[0][1]  # the first launch's: rank 0 logs there
     assert json.loads((root / "metrics/pretrain.json").read_text())["processes"] == 2
-    assert ("model sharded over 2 processes" in r.stderr) == (pretrain.get("sharding") == "fsdp")
+    assert ("model sharded over 2 processes" in log) == (pretrain.get("sharding") == "fsdp")
     return root / "models/pretrain"
 
 
@@ -200,6 +209,20 @@ def test_two_process_pretrain_sharded_or_not_trains_the_same_model(policy_projec
     # the saved model is an ordinary folder, loadable without any process group
     model = ViVLAForActionPrediction.from_pretrained(sharded)
     assert model.action_decoder.query.shape[-1] == model.config.action_decoder_hidden
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(os.cpu_count() < 2, reason="needs two cores")
+def test_a_two_node_launch_trains_the_model_of_one_node(policy_project, tmp_path):
+    from safetensors.torch import load_file
+
+    one = load_file(_two_process_pretrain(policy_project, tmp_path, "one-node", micro_batch_size=1)
+                    / "model.safetensors")
+    two = load_file(_two_process_pretrain(policy_project, tmp_path, "two-nodes", nodes=2,
+                                          micro_batch_size=1) / "model.safetensors")
+    assert one.keys() == two.keys()
+    for name in one:
+        assert torch.equal(one[name], two[name]), name
 
 
 def test_learning_rate_warms_up_then_decays_to_its_floor():
