@@ -80,6 +80,29 @@ def scripted_demos_run_demo():
     return run_demo
 
 
+@pytest.mark.sim
+def test_demos_on_ray_record_the_store_of_local_workers(tmp_path):
+    robots = [{"robot": "Panda", "episodes_per_task": 1},
+              {"robot": "UR5e", "role": "expert", "episodes_per_task": 1}]
+    stores = {}
+    for backend in ("local", "ray"):
+        root = tmp_path / backend
+        root.mkdir()
+        path = _params_file(root, robots=robots, workers=2, max_attempts_per_task=1)
+        if backend == "ray":  # a local Ray of 2 CPUs, started and stopped by the stage
+            Path(path).write_text(Path(path).read_text()
+                                  + "cluster:\n  backend: ray\n  num_cpus: 2\n")
+        metrics = run_stage("demos", path, [], root)
+        assert metrics["attempts"] == 2, metrics["failed_attempts"]
+        store = EpisodeStore(root / "data/demos")
+        stores[backend] = {(e.embodiment, e.role): e for e in map(store.load_episode,
+                                                                  range(len(store)))}
+    assert stores["ray"].keys() == stores["local"].keys()
+    for key, ep in stores["ray"].items():
+        assert (ep.action == stores["local"][key].action).all(), key
+        assert (ep.state == stores["local"][key].state).all(), key
+
+
 def test_attempt_seeds_differ_per_task_and_attempt():
     seeds = {scripted_demos.attempt_seed(0, "libero_object", t, k) for t in range(10) for k in range(5)}
     assert len(seeds) == 50
