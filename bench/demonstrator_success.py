@@ -32,12 +32,8 @@ def run_task(suite: str, task: int, trials: int, robot: str, seed: int, max_step
     import numpy as np
 
     from vivla.config import DemoNoiseParams
-    from vivla.sim.demonstrator import (
-        ScriptedDemonstrator,
-        UnsupportedTaskError,
-        run_demo,
-    )
     from vivla.sim.env import SUITE_MAX_STEPS, EnvSpec, LiberoEnv
+    from vivla.sim.scripted import ScriptedDemonstrator, UnsupportedTaskError, run_demo
 
     env = LiberoEnv(EnvSpec(suite, task, robot=robot, image_size=image_size))
     noise = (DemoNoiseParams(approach_offset_m=0.0, grasp_offset_m=0.0, speed_scale=0.0)

@@ -6,7 +6,7 @@ Builds libero_object task 0, then prints, with the gripper open and then for eac
 +1 (close) command on nothing: the finger joints, the inner gap between the finger pads, the
 lowest gripper point below the site, and the extents (site frame: x = closing axis, z =
 approach) of every collision geom of the gripper. ``GripperGeometry`` in
-``vivla.sim.demonstrator`` is these numbers plus a few mm of margin.
+``vivla.sim.scripted.scene`` is these numbers plus a few mm of margin.
 """
 
 from __future__ import annotations

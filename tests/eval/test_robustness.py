@@ -14,8 +14,8 @@ from vivla.data.split import TaskSplit
 from vivla.data.store import EpisodeStore, EpisodeStoreWriter
 from vivla.eval.robustness import ReplayError, replay
 from vivla.eval.stage import run_eval_libero
-from vivla.sim.demonstrator import ScriptedDemonstrator, run_demo
 from vivla.sim.env import EnvSpec, LiberoEnv
+from vivla.sim.scripted import ScriptedDemonstrator, run_demo
 from vivla.sim.variations import SceneEdit
 
 pytestmark = pytest.mark.sim

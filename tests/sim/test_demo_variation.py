@@ -9,8 +9,8 @@ pytestmark = pytest.mark.sim
 
 
 def test_seeds_give_different_successful_trajectories():
-    from vivla.sim.demonstrator import ScriptedDemonstrator, run_demo
     from vivla.sim.env import EnvSpec, LiberoEnv
+    from vivla.sim.scripted import ScriptedDemonstrator, run_demo
 
     env = LiberoEnv(EnvSpec("libero_object", 3, image_size=32))
     try:

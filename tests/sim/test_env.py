@@ -2,13 +2,16 @@ import numpy as np
 import pytest
 
 from vivla.config import SUITES
-from vivla.sim.env import NOOP_ACTION, EnvSpec, LiberoEnv, task_info
+from vivla.sim.env import NOOP_ACTION, EnvSpec, LiberoEnv, state_vector, task_info
 
 
 def _object_positions(env):
     """World positions of the movable objects (bodies with a free joint)."""
+    import mujoco
+
     m, d = env.sim.model, env.sim.data
-    bodies = {int(m.jnt_bodyid[j]) for j in range(m.njnt) if m.jnt_type[j] == 0}
+    bodies = {int(m.jnt_bodyid[j]) for j in range(m.njnt)
+              if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE}
     return {m.body_id2name(b): d.body_xpos[b].copy() for b in bodies}
 
 
@@ -83,3 +86,11 @@ def test_task_info_without_a_simulator():
     info = task_info("libero_object", 0)
     assert info.language == "pick up the alphabet soup and place it in the basket"
     assert info.bddl_file.endswith(".bddl")
+
+
+def test_robotiq_state_keeps_the_two_actuated_knuckles():
+    raw = {"robot0_eef_pos": np.zeros(3), "robot0_eef_quat": np.array([0.0, 0.0, 0.0, 1.0]),
+           # Robotiq 85 joint order: finger_joint, left inner finger, left inner knuckle,
+           # right outer knuckle, right inner finger, right inner knuckle
+           "robot0_gripper_qpos": np.array([0.52, -0.03, 0.26, 0.49, -0.15, 0.23])}
+    np.testing.assert_allclose(state_vector(raw)[6:], [0.52, 0.49], rtol=1e-6)

@@ -7,9 +7,9 @@ pytestmark = pytest.mark.sim
 
 
 def test_progress_separates_a_pick_from_a_still_arm():
-    from vivla.sim.demonstrator import ScriptedDemonstrator
     from vivla.sim.env import NOOP_ACTION, EnvSpec, LiberoEnv
     from vivla.sim.progress import TaskProgress
+    from vivla.sim.scripted import ScriptedDemonstrator
 
     with LiberoEnv(EnvSpec("libero_object", 0, cameras=("agentview",), image_size=64)) as env:
         env.reset(init_state_index=0, seed=0, settle_steps=10)

@@ -67,7 +67,7 @@ class ScriptedWorkerPolicy:
     chunk_size: int = 1
 
     def controller(self, env: Any, seed: int) -> Callable[[dict[str, Any]], np.ndarray]:
-        from vivla.sim.demonstrator import ScriptedDemonstrator
+        from vivla.sim.scripted import ScriptedDemonstrator
 
         demo = ScriptedDemonstrator(env, self.noise, np.random.default_rng(seed))
         demo.reset()  # plans from the simulator state right after the trial's reset

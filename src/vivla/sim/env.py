@@ -264,8 +264,14 @@ PANDA_SCENE_ROBOT_DOFS = 9
 
 
 def _joint_qpos_size(joint_type: int) -> int:
-    return {0: 7, 1: 4, 2: 1, 3: 1}[int(joint_type)]  # free, ball, slide, hinge
+    import mujoco  # not at the top: mujoco reads MUJOCO_GL when first imported, set by LiberoEnv
+
+    j = mujoco.mjtJoint
+    return {j.mjJNT_FREE: 7, j.mjJNT_BALL: 4, j.mjJNT_SLIDE: 1, j.mjJNT_HINGE: 1}[int(joint_type)]
 
 
 def _joint_dof_size(joint_type: int) -> int:
-    return {0: 6, 1: 3, 2: 1, 3: 1}[int(joint_type)]
+    import mujoco
+
+    j = mujoco.mjtJoint
+    return {j.mjJNT_FREE: 6, j.mjJNT_BALL: 3, j.mjJNT_SLIDE: 1, j.mjJNT_HINGE: 1}[int(joint_type)]

@@ -24,7 +24,7 @@ LIFT_M = 0.03
 
 def goal_objects(env: Any) -> list[str]:
     """Movable objects placed by the goal (``on`` / ``in`` predicates), in goal order."""
-    from vivla.sim.demonstrator import Scene
+    from vivla.sim.scripted import Scene
 
     scene = Scene(env)
     goal = env.robosuite_env.parsed_problem["goal_state"]
@@ -39,7 +39,7 @@ class TaskProgress:
     the trial goes on."""
 
     def __init__(self, env: Any):
-        from vivla.sim.demonstrator import Scene
+        from vivla.sim.scripted import Scene
 
         self.objects: list[str] = []
         self.error = ""

@@ -65,7 +65,7 @@ def test_interrupted_demos_resume_without_redoing_attempts(tmp_path, monkeypatch
     monkeypatch.setattr(EpisodeStoreWriter, "finalize", real_finalize)
     calls = []
     real_run_demo = scripted_demos_run_demo()
-    monkeypatch.setattr("vivla.sim.demonstrator.run_demo",
+    monkeypatch.setattr("vivla.sim.scripted.run_demo",
                         lambda *a, **k: calls.append(1) or real_run_demo(*a, **k))
     metrics = run_stage("demos", params, [], tmp_path)
     assert calls == []  # every attempt came from the partial folder
@@ -75,7 +75,7 @@ def test_interrupted_demos_resume_without_redoing_attempts(tmp_path, monkeypatch
 
 
 def scripted_demos_run_demo():
-    from vivla.sim.demonstrator import run_demo
+    from vivla.sim.scripted import run_demo
 
     return run_demo
 
@@ -110,9 +110,9 @@ def test_attempt_seeds_differ_per_task_and_attempt():
 
 @pytest.mark.sim
 def test_a_simulator_error_fails_one_attempt_not_the_stage(tmp_path, monkeypatch):
-    from vivla.sim import demonstrator
+    from vivla.sim import scripted
 
-    real_run_demo = demonstrator.run_demo
+    real_run_demo = scripted.run_demo
     calls = []
 
     def flaky(*args, **kwargs):
@@ -121,7 +121,7 @@ def test_a_simulator_error_fails_one_attempt_not_the_stage(tmp_path, monkeypatch
             raise RuntimeError("mujoco: simulation unstable")
         return real_run_demo(*args, **kwargs)
 
-    monkeypatch.setattr("vivla.sim.demonstrator.run_demo", flaky)
+    monkeypatch.setattr("vivla.sim.scripted.run_demo", flaky)
     metrics = run_stage("demos", _params_file(tmp_path, max_attempts_per_task=3), [], tmp_path)
     assert metrics["attempts"] >= 2 and metrics["episodes_kept"] == 1
     failed = metrics["failed_attempts"][0]
@@ -131,12 +131,12 @@ def test_a_simulator_error_fails_one_attempt_not_the_stage(tmp_path, monkeypatch
 
 @pytest.mark.sim
 def test_an_unsupported_plan_fails_each_attempt_with_the_reason(tmp_path, monkeypatch):
-    from vivla.sim.demonstrator import UnsupportedTaskError
+    from vivla.sim.scripted import UnsupportedTaskError
 
     def unsupported(*args, **kwargs):
         raise UnsupportedTaskError("'moka_pot_1' has no knob to grip")
 
-    monkeypatch.setattr("vivla.sim.demonstrator.run_demo", unsupported)
+    monkeypatch.setattr("vivla.sim.scripted.run_demo", unsupported)
     with pytest.raises(scripted_demos.DemosError, match="none of 3 attempts.*no knob to grip"):
         run_stage("demos", _params_file(tmp_path, max_attempts_per_task=3), [], tmp_path)
     records = sorted((tmp_path / "data/demos.partial/attempts").glob("*.json"))
@@ -152,7 +152,7 @@ def test_an_unsupported_plan_fails_each_attempt_with_the_reason(tmp_path, monkey
 
 @pytest.mark.sim
 def test_a_robot_starts_its_attempts_from_its_first_init_state(tmp_path, monkeypatch):
-    from vivla.sim.demonstrator import UnsupportedTaskError
+    from vivla.sim.scripted import UnsupportedTaskError
 
     seen = []
 
@@ -160,7 +160,7 @@ def test_a_robot_starts_its_attempts_from_its_first_init_state(tmp_path, monkeyp
         seen.append(init_state_index)
         raise UnsupportedTaskError("no plan")
 
-    monkeypatch.setattr("vivla.sim.demonstrator.run_demo", unsupported)
+    monkeypatch.setattr("vivla.sim.scripted.run_demo", unsupported)
     robots = [{"robot": "Panda", "episodes_per_task": 1, "first_init_state": 48}]
     with pytest.raises(scripted_demos.DemosError):
         run_stage("demos", _params_file(tmp_path, max_attempts_per_task=3, robots=robots), [],
@@ -199,7 +199,7 @@ def test_only_agent_episodes_are_perturbed():
 
 @pytest.mark.sim
 def test_changed_demonstrator_code_discards_the_partial_attempts(tmp_path, monkeypatch):
-    from vivla.sim.demonstrator import UnsupportedTaskError
+    from vivla.sim.scripted import UnsupportedTaskError
 
     calls = []
 
@@ -207,7 +207,7 @@ def test_changed_demonstrator_code_discards_the_partial_attempts(tmp_path, monke
         calls.append(1)
         raise UnsupportedTaskError("goal predicate 'fold' is not supported")
 
-    monkeypatch.setattr("vivla.sim.demonstrator.run_demo", unsupported)
+    monkeypatch.setattr("vivla.sim.scripted.run_demo", unsupported)
     params = _params_file(tmp_path, max_attempts_per_task=1)
     for code, expected_calls in [("v1", 1), ("v1", 1), ("v2", 2)]:
         monkeypatch.setattr(scripted_demos, "demo_code_fingerprint", lambda code=code: code)
@@ -217,9 +217,19 @@ def test_changed_demonstrator_code_discards_the_partial_attempts(tmp_path, monke
         assert len(calls) == expected_calls
 
 
-def test_code_fingerprint_covers_the_simulator_package():
+def test_code_fingerprint_covers_the_simulator_package(monkeypatch):
     assert scripted_demos.demo_code_fingerprint() == scripted_demos.demo_code_fingerprint()
     assert len(scripted_demos.demo_code_fingerprint()) == 16
+    import vivla.sim
+
+    hashed: list[Path] = []
+    monkeypatch.setattr(scripted_demos, "sources_hash", lambda files: hashed.extend(files) or "")
+    scripted_demos.demo_code_fingerprint()
+    sim = Path(vivla.sim.__file__).parent
+    # The subpackages too: the demonstrator lives in sim/scripted/ and sim/scripted/primitives/.
+    assert {sim / "env.py", sim / "scripted" / "controller.py",
+            sim / "scripted" / "primitives" / "articulation.py"} <= set(hashed)
+    assert set(sim.rglob("*.py")) <= set(hashed)
 
 
 def test_success_table_marks_the_tasks_below_0_9():

@@ -80,8 +80,8 @@ def attempt_key(robot: str, suite: str, task: int, attempt: int) -> str:
 
 def record_task(job: TaskJob) -> list[AttemptRecord]:
     """Worker entry point: attempts for one task until enough successes."""
-    from vivla.sim.demonstrator import ScriptedDemonstrator, UnsupportedTaskError, run_demo
     from vivla.sim.env import LiberoEnv
+    from vivla.sim.scripted import ScriptedDemonstrator, UnsupportedTaskError, run_demo
 
     writer = EpisodeStoreWriter(job.store, fps=job.fps, robot_type=job.spec.robot)
     records_dir = writer.partial / "attempts"
@@ -171,10 +171,11 @@ def demo_noise(noise: DemoNoiseParams, role: str) -> DemoNoiseParams:
 
 
 def demo_code_fingerprint() -> str:
-    """Hash of the sources that decide what a demo looks like (vivla.sim and this module)."""
+    """Hash of the sources that decide what a demo looks like (vivla.sim with its subpackages,
+    and this module)."""
     import vivla.sim
 
-    return sources_hash(sorted(Path(vivla.sim.__file__).parent.glob("*.py")) + [Path(__file__)])
+    return sources_hash(sorted(Path(vivla.sim.__file__).parent.rglob("*.py")) + [Path(__file__)])
 
 
 def store_robot_type(params: Params) -> str:

@@ -1,8 +1,8 @@
-"""Gripper geometry selection of the scripted demonstrator (no simulator)."""
+"""Gripper geometry tables of the scripted demonstrator's scene (no simulator)."""
 
 import pytest
 
-from vivla.sim.demonstrator import (
+from vivla.sim.scripted.scene import (
     PANDA,
     ROBOTIQ_85,
     GripperGeometry,
@@ -31,15 +31,3 @@ def test_geometry_is_consistent(g):
     assert g.max_grasp_width < g.finger_gap            # an object that fits leaves a margin
     assert g.finger_span[0] <= g.finger_gap / 2 < g.finger_span[1] <= g.hand_half[0]
     assert 0 < g.fingertip_below_site < g.hand_bottom
-
-
-def test_robotiq_state_keeps_the_two_actuated_knuckles():
-    import numpy as np
-
-    from vivla.sim.env import state_vector
-
-    raw = {"robot0_eef_pos": np.zeros(3), "robot0_eef_quat": np.array([0.0, 0.0, 0.0, 1.0]),
-           # Robotiq 85 joint order: finger_joint, left inner finger, left inner knuckle,
-           # right outer knuckle, right inner finger, right inner knuckle
-           "robot0_gripper_qpos": np.array([0.52, -0.03, 0.26, 0.49, -0.15, 0.23])}
-    np.testing.assert_allclose(state_vector(raw)[6:], [0.52, 0.49], rtol=1e-6)

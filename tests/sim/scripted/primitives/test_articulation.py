@@ -1,8 +1,7 @@
-"""Articulation skills and goal chaining of the scripted demonstrator (need the LIBERO simulator).
+"""Articulation skills of the scripted demonstrator: drawers, knobs (need the LIBERO simulator).
 
-One libero_goal scene serves every test: its goal is swapped for the predicate
-under test (LIBERO's success check reads the same goal), and each test runs one
-short episode with 64 px images.
+Every test runs one short episode in the shared libero_goal scene, its goal swapped for the
+predicate under test.
 """
 
 from __future__ import annotations
@@ -10,18 +9,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vivla.config import DemoNoiseParams
-
 pytestmark = pytest.mark.sim
 
 
-@pytest.fixture(scope="module")
-def env():
-    from vivla.sim.env import EnvSpec, LiberoEnv
-
-    e = LiberoEnv(EnvSpec("libero_goal", 0, image_size=64))   # open the middle drawer
-    yield e
-    e.close()
+@pytest.fixture
+def env(goal_env):
+    return goal_env
 
 
 def _with_goal(env, monkeypatch, goal):
@@ -43,7 +36,7 @@ def _run(env, demo, max_steps, prepare=None) -> int | None:
 
 
 def test_opens_the_middle_drawer(env):
-    from vivla.sim.demonstrator import ScriptedDemonstrator, run_demo
+    from vivla.sim.scripted import ScriptedDemonstrator, run_demo
 
     r = run_demo(env, ScriptedDemonstrator(env, rng=np.random.default_rng(0)),
                  init_state_index=0, seed=0, max_steps=300)
@@ -52,7 +45,7 @@ def test_opens_the_middle_drawer(env):
 
 
 def test_turns_on_the_stove(env, monkeypatch):
-    from vivla.sim.demonstrator import ScriptedDemonstrator
+    from vivla.sim.scripted import ScriptedDemonstrator
 
     _with_goal(env, monkeypatch, [["turnon", "flat_stove_1"]])
     steps = _run(env, ScriptedDemonstrator(env, rng=np.random.default_rng(1)), 200)
@@ -60,7 +53,7 @@ def test_turns_on_the_stove(env, monkeypatch):
 
 
 def test_closes_an_open_drawer(env, monkeypatch):
-    from vivla.sim.demonstrator import ScriptedDemonstrator
+    from vivla.sim.scripted import ScriptedDemonstrator
 
     def pull_out_top_drawer(e):
         sim = e.sim
@@ -72,16 +65,3 @@ def test_closes_an_open_drawer(env, monkeypatch):
     steps = _run(env, ScriptedDemonstrator(env, rng=np.random.default_rng(2)), 200,
                  prepare=pull_out_top_drawer)
     assert steps is not None and env.robosuite_env.object_states_dict[region].is_close()
-
-
-def test_goals_are_chained_open_first_close_last(env, monkeypatch):
-    """Listed close-first, the plan still opens the drawer, fills it, then closes it."""
-    from vivla.sim.demonstrator import EpisodeParams, PlanContext, Scene, plan_goal
-
-    region = "wooden_cabinet_1_top_region"
-    env.reset(init_state_index=0, seed=0)
-    ctx = PlanContext(Scene(env), EpisodeParams(1.0, np.random.default_rng(3), DemoNoiseParams()))
-    plan = plan_goal(ctx, [["close", region], ["in", "akita_black_bowl_1", region]])
-    first_phases = [next(iter(make())).name for make in plan]
-    # (The bowl may first be moved out of the open drawer's way: one more pick in front.)
-    assert first_phases[-3:] == ["to_handle", "approach", "above_handle"]

@@ -1,4 +1,4 @@
-"""Scripted demonstrator on one libero_object task (needs the LIBERO simulator)."""
+"""run_demo with the scripted demonstrator on one libero_object task (needs the LIBERO simulator)."""
 
 from __future__ import annotations
 
@@ -10,18 +10,13 @@ from vivla.config import DemoNoiseParams
 pytestmark = pytest.mark.sim
 
 
-@pytest.fixture(scope="module")
-def env():
-    from vivla.sim.env import EnvSpec, LiberoEnv
-
-    # Small images: the test is about control, rendering only has to work.
-    e = LiberoEnv(EnvSpec("libero_object", 0, image_size=64))
-    yield e
-    e.close()
+@pytest.fixture
+def env(object_env):
+    return object_env
 
 
 def test_demo_succeeds_with_expected_shapes(env):
-    from vivla.sim.demonstrator import ScriptedDemonstrator, run_demo
+    from vivla.sim.scripted import ScriptedDemonstrator, run_demo
 
     demo = ScriptedDemonstrator(env, DemoNoiseParams(), np.random.default_rng(0))
     r = run_demo(env, demo, init_state_index=0, seed=0, max_steps=280)
@@ -39,7 +34,7 @@ def test_demo_succeeds_with_expected_shapes(env):
 
 
 def test_recording_continues_after_success_through_the_release(env):
-    from vivla.sim.demonstrator import ScriptedDemonstrator, run_demo
+    from vivla.sim.scripted import ScriptedDemonstrator, run_demo
 
     first = run_demo(env, ScriptedDemonstrator(env, rng=np.random.default_rng(1)),
                      init_state_index=1, seed=1, max_steps=280)
@@ -53,7 +48,7 @@ def test_recording_continues_after_success_through_the_release(env):
 
 
 def test_perturbed_demo_stores_the_corrections_and_still_succeeds(env, monkeypatch):
-    from vivla.sim.demonstrator import ScriptedDemonstrator, run_demo
+    from vivla.sim.scripted import ScriptedDemonstrator, run_demo
 
     plain = run_demo(env, ScriptedDemonstrator(env, rng=np.random.default_rng(3)),
                      init_state_index=2, seed=3, max_steps=280)
@@ -78,19 +73,9 @@ def test_perturbed_demo_stores_the_corrections_and_still_succeeds(env, monkeypat
     assert pushed.steps > plain.steps  # recovering costs steps
 
 
-def test_unsupported_goal_names_the_predicate(env, monkeypatch):
-    from vivla.sim.demonstrator import ScriptedDemonstrator, UnsupportedTaskError
-
-    env.reset(init_state_index=0, seed=0)
-    problem = dict(env.robosuite_env.parsed_problem, goal_state=[["turnoff", "basket_1"]])
-    monkeypatch.setattr(env.robosuite_env, "parsed_problem", problem)
-    with pytest.raises(UnsupportedTaskError, match="'turnoff'"):
-        ScriptedDemonstrator(env).reset()
-
-
 def test_ur5e_demo_succeeds_and_releases():
-    from vivla.sim.demonstrator import ROBOTIQ_85, ScriptedDemonstrator, run_demo
     from vivla.sim.env import EnvSpec, LiberoEnv
+    from vivla.sim.scripted import ROBOTIQ_85, ScriptedDemonstrator, run_demo
 
     with LiberoEnv(EnvSpec("libero_object", 0, robot="UR5e", cameras=("agentview",),
                            image_size=64)) as env:

@@ -13,27 +13,21 @@ import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
 
-from vivla.sim.demonstrator import (
+from vivla.sim.scripted.geometry import geom_box, object_widths, wrap_half_turn
+from vivla.sim.scripted.phases import Phase, PlanContext
+from vivla.sim.scripted.scene import (
     GRIP_CLOSE,
     GRIP_OPEN,
+    UP,
     Box,
-    Phase,
-    PlanContext,
     Scene,
     UnsupportedTaskError,
-    _geom_box,
-    _hand_clearance,
-    _object_widths,
-    _wrap_half_turn,
     down_mat,
-    footprint,
     rot_error,
 )
-
-UP = np.array([0.0, 0.0, 1.0])
-
 
 # ----------------------------------------------------------------------------------------
 # Articulations in the simulator
@@ -52,7 +46,7 @@ class Articulation:
         return float(scene.data.qpos[scene.model.jnt_qposadr[self.joint]])
 
     def is_slide(self, scene: Scene) -> bool:
-        return int(scene.model.jnt_type[self.joint]) == 2
+        return int(scene.model.jnt_type[self.joint]) == mujoco.mjtJoint.mjJNT_SLIDE
 
     def axis(self, scene: Scene) -> np.ndarray:
         return scene.data.xaxis[self.joint].copy()
@@ -75,7 +69,8 @@ def articulation(scene: Scene, name: str) -> Articulation:
         joints = list(getattr(obj, "joints", []) or []) if obj is not None else []
         owner = name
     m = scene.model
-    ids = [m.joint(j).id for j in joints if m.jnt_type[m.joint(j).id] in (2, 3)]
+    ids = [m.joint(j).id for j in joints if m.jnt_type[m.joint(j).id]
+           in (mujoco.mjtJoint.mjJNT_SLIDE, mujoco.mjtJoint.mjJNT_HINGE)]
     if not ids or owner is None:
         raise UnsupportedTaskError(f"{name!r} has no slide or hinge joint to move")
     j = ids[0]
@@ -95,7 +90,7 @@ def moving_geoms(scene: Scene, body: int) -> list[int]:
 
 def _extreme_geom(scene: Scene, geoms: list[int], direction: np.ndarray) -> Box:
     """World box of the geom that reaches furthest along ``direction`` (a drawer's handle)."""
-    boxes = [_geom_box(scene, g) for g in geoms]
+    boxes = [geom_box(scene, g) for g in geoms]
     reach = [max(lo @ direction, hi @ direction) for lo, hi in boxes]
     lo, hi = boxes[int(np.argmax(reach))]
     return Box(lo, hi)
@@ -249,7 +244,7 @@ def close_door(ctx: PlanContext, art: Articulation) -> Iterator[Phase]:
     axis_z = float(np.sign(art.axis(scene)[2]) or 1.0)
     turn = float(np.sign(target - start)) * axis_z      # world yaw direction that closes it
     hinge = art.anchor(scene)
-    boxes = [_geom_box(scene, g) for g in moving_geoms(scene, art.body)]
+    boxes = [geom_box(scene, g) for g in moving_geoms(scene, art.body)]
     lo = np.min([b[0] for b in boxes], 0)
     hi = np.max([b[1] for b in boxes], 0)
     centres = [0.5 * (b[0] + b[1]) for b in boxes]
@@ -270,7 +265,7 @@ def close_door(ctx: PlanContext, art: Articulation) -> Iterator[Phase]:
 
     def facing(lead: float = 0.0) -> np.ndarray:
         yaw = door_angle() + turn * lead   # closing axis along the door: thin side against it
-        return down_mat(_wrap_half_turn(yaw - math.pi / 2) + math.pi / 2)
+        return down_mat(wrap_half_turn(yaw - math.pi / 2) + math.pi / 2)
 
     yield Phase("above_door", lambda: (pusher(0.0) + UP * 0.10, facing()), GRIP_CLOSE,
                 tol=0.015, max_steps=90)
@@ -297,7 +292,7 @@ def turn_knob(ctx: PlanContext, art: Articulation, key: str = "default_turnon_ra
         return
     axis = art.axis(scene)
     anchor = art.anchor(scene)
-    boxes = [_geom_box(scene, g) for g in moving_geoms(scene, art.body)]
+    boxes = [geom_box(scene, g) for g in moving_geoms(scene, art.body)]
     top = max(b[1][2] for b in boxes)
     # The ridge: the geoms that stand well above the knob's base.
     ridge = [b for b in boxes if b[1][2] > top - 0.02]
@@ -331,139 +326,15 @@ def turn_knob(ctx: PlanContext, art: Articulation, key: str = "default_turnon_ra
 
 
 # ----------------------------------------------------------------------------------------
-# Pushing along the table
+# Drawers as places
 # ----------------------------------------------------------------------------------------
-
-def push_to_region(ctx: PlanContext, obj: str, region: str, tries: int = 4) -> Iterator[Phase]:
-    """Slide a flat object (too wide to grasp) across the table into a region.
-
-    The closed fingers go down just above the table behind the object's edge
-    and push towards the region's centre. Where the hand would not fit behind
-    the object (a cabinet there), the push bends by up to 90 degrees and goes
-    part of the way; after each push the object is measured again.
-    """
-    scene, p = ctx.scene, ctx.params
-    goal_pred = ["on", obj, region]
-    aim = p.approach_offset(horizontal_only=True)[:2] * 0.3
-    for attempt in range(tries):
-        if scene.rs._eval_predicate(goal_pred):
-            return
-        goal = scene.region_box(region).center[:2] + aim
-        centre = scene.body_pose(obj)[0][:2]
-        gap = goal - centre
-        dist = float(np.linalg.norm(gap))
-        if dist < 0.01:
-            return
-        radius = float(_object_widths(scene, obj)[1][1]) / 2
-        z = scene.world_box(obj).lo[2] + 0.016   # fingertips ~6 mm over the table
-        obstacles = _push_obstacles(scene, obj)
-        heading = math.atan2(gap[1], gap[0])
-        chosen = None
-        for deg in (0, 15, -15, 30, -30, 45, -45, 60, -60, 75, -75, 90, -90):
-            a = heading + math.radians(deg)
-            d = np.array([math.cos(a), math.sin(a), 0.0])
-            start = np.array([*(centre - d[:2] * (radius + 0.025)), z])
-            yaw = a + math.pi / 2   # closing axis across the push: the fingers' thin side leads
-            if _hand_clearance(scene, obj, start, yaw, obstacles) >= 0.01:
-                chosen = (deg, d, start, yaw)
-                break
-        if chosen is None:
-            ctx.failures.append(f"no room behind {obj} to push it")
-            return
-        deg, push, start, yaw = chosen
-        # A bent push is a detour leg (it moves the object where the hand fits behind it).
-        length = dist if deg == 0 else 0.08
-        rot = down_mat(_wrap_half_turn(yaw - math.pi / 2) + math.pi / 2)   # least wrist turn
-        end = start + push * (length + 0.005)
-        yield Phase("above_push", lambda s=start, r=rot: (s + UP * 0.07, r), GRIP_CLOSE,
-                    tol=0.012, max_steps=80)
-        yield Phase("lower_push", lambda s=start, r=rot: (s, r), GRIP_CLOSE, tol=0.006,
-                    speed=0.6, settle=0.004, align_xy=0.006, max_steps=40)
-        yield Phase("push", lambda e=end, r=rot: (e, r), GRIP_CLOSE, tol=0.008, speed=0.4,
-                    max_steps=100, until=lambda g=goal: bool(
-                        np.linalg.norm(scene.body_pose(obj)[0][:2] - g) < 0.01))
-        here = scene.eef_pos()
-        yield Phase("lift_off", lambda h=here - push * 0.02, r=rot: (h + UP * 0.06, r),
-                    GRIP_CLOSE, tol=0.015, max_steps=25)
-        if not scene.rs._eval_predicate(goal_pred):
-            ctx.failures.append(f"push {attempt} left {obj} outside {region}")
-
-
-def _push_obstacles(scene: Scene, obj: str) -> dict:
-    """Footprints and tops of what the pushing hand must not hit (objects and fixtures)."""
-    bottom = scene.world_box(obj).lo[2]
-    names = [o for o in scene.object_names() if o != obj]
-    names += [f for f in scene.fixture_names() if scene.world_box(f).hi[2] > bottom + 0.01]
-    return {n: (footprint(scene, n), scene.world_box(n).hi[2]) for n in names}
-
-
-# ----------------------------------------------------------------------------------------
-# Making room
-# ----------------------------------------------------------------------------------------
-
-HAND_REACH = 0.11   # a rim grasp's palm reaches this far from the object's outline
-
 
 def opened_drawer_box(scene: Scene, art: Articulation) -> Box:
     """Where the drawer will be once pulled open (its geoms moved by the travel)."""
     target, pull, _ = _drawer(scene, art, "default_open_ranges")
     shift = pull * abs(target - art.qpos(scene))
-    boxes = [_geom_box(scene, g) for g in moving_geoms(scene, art.body)]
+    boxes = [geom_box(scene, g) for g in moving_geoms(scene, art.body)]
     return Box(np.min([b[0] for b in boxes], 0) + shift, np.max([b[1] for b in boxes], 0) + shift)
-
-
-def _gap_to_box(points: np.ndarray, box: Box) -> float:
-    d = np.maximum(np.maximum(box.lo[:2] - points, points - box.hi[:2]), 0.0)
-    return float(np.linalg.norm(d, axis=1).min())
-
-
-def blocks_grasp(scene: Scene, obj: str, box: Box) -> bool:
-    """Would the box be in the way of the hand grasping ``obj`` by its rim?"""
-    return _gap_to_box(footprint(scene, obj), box) < HAND_REACH
-
-
-def staging_place(scene: Scene, obj: str, keep_clear: Box):
-    """A free spot on the table near ``obj``, out of the hand's way of ``keep_clear``."""
-    centre = scene.body_pose(obj)[0][:2]
-    outline = footprint(scene, obj) - centre
-    others = [footprint(scene, o) for o in scene.object_names() if o != obj]
-    others += [footprint(scene, f) for f in scene.fixture_names()
-               if scene.world_box(f).hi[2] > scene.world_box(obj).lo[2] + 0.01]
-    robot_xy = scene.data.xpos[scene.model.body("robot0_base").id][:2]
-    best = None
-    for dist in (0.10, 0.14, 0.18):
-        for deg in range(0, 360, 20):
-            a = math.radians(deg)
-            spot = centre + dist * np.array([math.cos(a), math.sin(a)])
-            pts = outline + spot
-            free = min((_min_dist(pts, o) for o in others), default=1.0)
-            clear = _gap_to_box(pts, keep_clear)
-            reach = float(np.linalg.norm(spot - robot_xy))
-            if reach > 0.75 or reach < 0.35:
-                continue
-            score = min(free, 0.05) + min(clear, HAND_REACH + 0.02) - 0.1 * dist
-            if best is None or score > best[0]:
-                best = (score, spot)
-    spot = best[1] if best is not None else centre
-    floor = scene.world_box(obj).lo[2]
-
-    def place(hang: float) -> np.ndarray:
-        return np.array([spot[0], spot[1], floor + 0.015 + hang])
-    return place
-
-
-def _min_dist(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1)).min())
-
-
-def _floor_top(scene: Scene, obj: str) -> float:
-    """Top of the geom under the object's middle (a plate's floor), else its bottom."""
-    ids = scene._collision_geoms(obj)
-    c = scene.body_pose(obj)[0][:2]
-    bottom = scene.world_box(obj).lo[2]
-    tops = [hi[2] for lo, hi in (_geom_box(scene, g) for g in ids)
-            if np.all(lo[:2] <= c) and np.all(hi[:2] >= c) and hi[2] < bottom + 0.012]
-    return max(tops, default=bottom)
 
 
 def is_drawer_region(scene: Scene, region: str) -> bool:
@@ -491,7 +362,7 @@ def drawer_front_spot(scene: Scene, region: str, obj: str, place):
     art = articulation(scene, region)
     _, pull, _ = _drawer(scene, art, "default_open_ranges")
     half = float(scene.region_box(region).size @ np.abs(pull)) / 2
-    radius = float(_object_widths(scene, obj)[1][1]) / 2
+    radius = float(object_widths(scene, obj)[1][1]) / 2
     shift = pull * max(0.0, half - radius - 0.012)
 
     def spot(hang: float) -> np.ndarray:

@@ -1,0 +1,101 @@
+"""2-D geometry of the scene from above: footprints, hulls, the hand's clearance, widths."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from vivla.sim.scripted.scene import Scene
+
+
+def wrap_half_turn(a: float) -> float:
+    """Angle mod pi into [-pi/2, pi/2): parallel-jaw grasps are symmetric under a half turn."""
+    return (a + math.pi / 2) % math.pi - math.pi / 2
+
+
+def _cross2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def _convex_hull(pts: np.ndarray) -> np.ndarray:
+    """2-D convex hull (monotone chain), counter-clockwise."""
+    pts = np.unique(np.round(pts, 6), axis=0)
+    if len(pts) < 3:
+        return pts
+
+    def half(points):
+        out: list[np.ndarray] = []
+        for q in points:
+            while len(out) >= 2 and _cross2(out[-1] - out[-2], q - out[-2]) <= 0:
+                out.pop()
+            out.append(q)
+        return out[:-1]
+
+    return np.array(half(pts) + half(pts[::-1]))
+
+
+def footprint(scene: Scene, obj: str, spacing: float = 0.005) -> np.ndarray:
+    """Points on the outline of an object's horizontal footprint (its body-frame box)."""
+    pos, mat = scene.body_pose(obj)
+    box = scene.local_box(obj)
+    signs = np.array([[sx, sy, sz] for sx in (0, 1) for sy in (0, 1) for sz in (0, 1)])
+    corners = pos + (box.lo + signs * box.size) @ mat.T
+    hull = _convex_hull(corners[:, :2])
+    pts = []
+    for a, b in zip(hull, np.roll(hull, -1, axis=0), strict=True):
+        n = max(1, int(np.ceil(np.linalg.norm(b - a) / spacing)))
+        pts.append(a + np.linspace(0, 1, n, endpoint=False)[:, None] * (b - a))
+    return np.concatenate(pts) if pts else hull
+
+
+def _inside_hull(hull: np.ndarray, q: np.ndarray) -> bool:
+    if len(hull) < 3:
+        return False
+    edges = np.roll(hull, -1, axis=0) - hull
+    return bool(np.all(_cross2(edges, q - hull) >= 0))
+
+
+CLEAR_OK = 0.012   # clearance (m) to other objects that counts as free
+
+
+def hand_clearance(scene: Scene, obj: str, point: np.ndarray, yaw: float,
+                    obstacles: dict[str, tuple[np.ndarray, float]]) -> float:
+    """Smallest horizontal gap between the hand/fingers at a grasp pose and other objects."""
+    g = scene.gripper
+    u = np.array([math.cos(yaw), math.sin(yaw)])
+    v = np.array([-u[1], u[0]])
+    best = np.inf
+    for name, (pts, top) in obstacles.items():
+        if name == obj:
+            continue
+        rel = pts - point[:2]
+        pu, pv = np.abs(rel @ u), np.abs(rel @ v)
+        if top > point[2] + g.hand_bottom:   # tall enough to reach the palm
+            du, dv = np.maximum(pu - g.hand_half[0], 0), np.maximum(pv - g.hand_half[1], 0)
+            best = min(best, float(np.hypot(du, dv).min()))
+            if _inside_hull(_convex_hull(pts), point[:2]):
+                best = 0.0
+        if top > point[2] - g.fingertip_below_site:
+            du = np.maximum(np.maximum(g.finger_span[0] - pu, pu - g.finger_span[1]), 0)
+            dv = np.maximum(pv - g.finger_half_v, 0)
+            best = min(best, float(np.hypot(du, dv).min()))
+    return best
+
+
+def object_widths(scene: Scene, obj: str) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Horizontal body axes (world, 2-D) sorted narrow-first, their widths, round-ish flag."""
+    _, mat = scene.body_pose(obj)
+    size = scene.local_box(obj).size
+    up = int(np.argmax(np.abs(mat[2])))          # body axis closest to world vertical
+    horiz = sorted((i for i in range(3) if i != up), key=lambda i: size[i])
+    widths = np.array([size[i] for i in horiz])
+    axes = np.array([mat[:2, i] / max(np.linalg.norm(mat[:2, i]), 1e-9) for i in horiz])
+    return axes, widths, bool(widths[1] < 1.15 * widths[0])
+
+
+def geom_box(scene: Scene, g: int) -> tuple[np.ndarray, np.ndarray]:
+    aabb = scene.model.geom_aabb[g]
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    w = (aabb[:3] + signs * aabb[3:]) @ scene.data.geom_xmat[g].reshape(3, 3).T + scene.data.geom_xpos[g]
+    return w.min(0), w.max(0)

@@ -1,0 +1,253 @@
+"""Pick and place, and where to release: in a region, on a target, beside the way."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator
+
+import numpy as np
+
+from vivla.sim.scripted.geometry import (
+    CLEAR_OK,
+    footprint,
+    geom_box,
+    object_widths,
+    wrap_half_turn,
+)
+from vivla.sim.scripted.grasps import (
+    RIM_GRIP_DEPTH,
+    RIM_GRIP_SLACK,
+    choose_grasp,
+    choose_knob_grasp,
+    choose_rim_grasp,
+)
+from vivla.sim.scripted.phases import Phase, PlanContext
+from vivla.sim.scripted.scene import GRIP_CLOSE, GRIP_OPEN, Box, Scene, down_mat
+
+
+def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarray],
+                   rim_z: float, retries: int = 2, grip: str = "body",
+                   align: float | None = None) -> Iterator[Phase]:
+    """Top-down grasp of ``obj``, carry above obstacles, lower and release.
+
+    ``place(hang)`` gives the grip-site release position for an object hanging
+    ``hang`` metres below the grip site (so the primitive is target-agnostic);
+    ``rim_z`` is the height the carried object must clear to reach it. ``grip``:
+    "body" straddles the object, "rim" pinches the wall of a bowl or mug, "knob"
+    holds a small part on top of a wide object (a lid's knob). ``align``: a world
+    angle the object's long horizontal side is turned to (mod pi) before it is
+    lowered, for narrow compartments.
+    """
+    scene, p = ctx.scene, ctx.params
+    g = scene.gripper
+    for attempt in range(retries + 1):
+        local = scene.local_box(obj)
+        box = scene.world_box(obj)
+        height = box.size[2]
+        center_local = local.center.copy()
+        if grip in ("rim", "knob"):
+            if grip == "rim":
+                # Pinch the wall just below the rim: one finger inside the object, one outside.
+                z_rel = height - RIM_GRIP_DEPTH
+                grasp, point = choose_rim_grasp(scene, obj, box.lo[2] + z_rel)
+            else:
+                grasp, point = choose_knob_grasp(scene, obj)
+                z_rel = point[2] - box.lo[2]
+            pos, mat = scene.body_pose(obj)
+            center_local = mat.T @ (point - pos)
+        else:
+            # Grasp mid-height, but high enough on tall objects to keep the palm clear of the top.
+            z_rel = max(g.fingertip_below_site + 0.001, min(height / 2, 0.04), height - g.finger_depth)
+            grasp = choose_grasp(scene, obj, box.lo[2] + z_rel)
+        if grasp.clearance < CLEAR_OK:
+            ctx.failures.append(f"grasp of {obj} has only {grasp.clearance:.3f} m clearance")
+        yaw, width = grasp.yaw, grasp.width
+        rot = down_mat(yaw)
+        close_axis = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+        along = np.array([-close_axis[1], close_axis[0], 0.0])
+        # Horizontal grasp offset; along the closing axis it must not land a finger on the object.
+        s = p.noise.grasp_offset_m
+        margin = RIM_GRIP_SLACK if grip != "body" else max(0.0, (g.finger_gap - width) / 2 - 0.003)
+        o_close = float(np.clip(p.rng.normal(0, s), -margin, margin)) if s > 0 else 0.0
+        o_along = grasp.shift + (float(np.clip(p.rng.normal(0, s), -2 * s, 2 * s)) if s > 0 else 0.0)
+
+        def grasp_point(center_local=center_local, o_close=o_close, o_along=o_along,
+                        z_rel=z_rel, close_axis=close_axis, along=along):
+            pos, mat = scene.body_pose(obj)
+            c = pos + mat @ center_local
+            bottom = scene.world_box(obj).lo[2]
+            return np.array([c[0], c[1], bottom + z_rel]) + o_close * close_axis + o_along * along
+
+        pre_off = p.approach_offset() + np.array([0, 0, 0.06 + 0.01 * attempt])
+        pre_off[2] = max(pre_off[2], 0.04)
+        # Settle above the object so the descent starts without lateral drift.
+        yield Phase("approach", lambda g=grasp_point, o=pre_off, r=rot: (g() + o, r),
+                    GRIP_OPEN, tol=0.01, settle=0.004, max_steps=80)
+        yield Phase("descend", lambda g=grasp_point, r=rot: (g(), r), GRIP_OPEN, tol=0.006,
+                    speed=0.6, align_xy=0.004, max_steps=50)
+        hold = scene.eef_pos()
+        last = [scene.finger_qpos()]
+
+        def fingers_stopped(last=last):
+            q = scene.finger_qpos()
+            moved = np.abs(q - last[0]).max()
+            last[0] = q
+            return moved < 4e-4
+
+        yield Phase("grasp", lambda h=hold, r=rot: (h, r), GRIP_CLOSE, tol=0.0, min_steps=5,
+                    max_steps=14, until=fingers_stopped)
+        eef0, bottom0 = scene.eef_pos(), scene.world_box(obj).lo[2]
+        hang = eef0[2] - bottom0
+        carry_z = max(scene.obstacle_top(obj), rim_z) + 0.03 + hang
+        # Always up: an object picked from high up (a cabinet top) may be carried lower.
+        lift_to = np.array([eef0[0], eef0[1], eef0[2] + max(0.04, min(0.06, carry_z - eef0[2]))])
+        yield Phase("lift", lambda t=lift_to, r=rot: (t, r), GRIP_CLOSE, tol=0.015,
+                    speed=0.7, max_steps=40)
+        rise_eef = scene.eef_pos()[2] - eef0[2]
+        rise_obj = scene.world_box(obj).lo[2] - bottom0
+        if rise_eef > 0.02 and rise_obj > 0.6 * rise_eef:
+            break
+        ctx.failures.append(f"grasp {attempt} of {obj} missed")
+        up = scene.eef_pos() + np.array([0, 0, 0.03])
+        yield Phase("regrasp_open", lambda u=up, r=rot: (u, r), GRIP_OPEN, tol=0.0,
+                    min_steps=6, max_steps=6)
+    else:
+        ctx.failures.append(f"gave up on {obj} after {retries + 1} grasps")
+        return
+    # Measured hang: the object may have slipped a little in the fingers.
+    hang = scene.eef_pos()[2] - scene.world_box(obj).lo[2]
+    carry_z = max(scene.obstacle_top(obj), rim_z) + 0.03 + hang
+    up = scene.eef_pos()
+    carry_z = max(carry_z, up[2])   # leave the support before going down to the target
+    yield Phase("carry_up", lambda: (np.array([up[0], up[1], carry_z]), rot), GRIP_CLOSE,
+                tol=0.02, max_steps=40)
+    if align is not None:
+        long_side = object_widths(scene, obj)[0][1]
+        turn = wrap_half_turn(align - math.atan2(long_side[1], long_side[0]))
+        if abs(turn) > 0.1:
+            rot = down_mat(yaw + turn)
+            top = np.array([up[0], up[1], carry_z])
+            yield Phase("turn", lambda: (top, rot), GRIP_CLOSE, tol=0.02, max_steps=40)
+    # ``place`` says where the object's origin goes (what LIBERO checks); the grip holds it
+    # off-centre (rim grasps, grasp noise), so shift the release by the measured offset.
+    held = np.zeros(3)
+    held[:2] = scene.body_pose(obj)[0][:2] - scene.eef_pos()[:2]
+    release = place(hang) - held
+    pre_place = release + p.approach_offset(horizontal_only=True)
+    yield Phase("transit", lambda: (np.array([pre_place[0], pre_place[1], carry_z]), rot),
+                GRIP_CLOSE, tol=0.015, max_steps=90)
+    # Keep the palm (much wider than a basket) above the rim; the object hangs below it.
+    lowest_grip_z = rim_z - g.hand_bottom + 0.01
+
+    def lowered():
+        t = place(hang) - held
+        return np.array([t[0], t[1], max(t[2], lowest_grip_z)]), rot
+
+    yield Phase("lower", lowered, GRIP_CLOSE, tol=0.01, speed=0.6, align_xy=0.02, max_steps=50)
+    here = scene.eef_pos()
+    yield Phase("release", lambda: (here, rot), GRIP_OPEN, tol=0.0, min_steps=6, max_steps=6)
+    yield Phase("retreat", lambda: (here + np.array([0, 0, 0.08]), rot), GRIP_OPEN, tol=0.02,
+                max_steps=30)
+
+
+# ----------------------------------------------------------------------------------------
+# Release points
+# ----------------------------------------------------------------------------------------
+
+def in_region_place(scene: Scene, region: str, owner: str | None) -> Callable[[float], np.ndarray]:
+    """Release point: object bottom 3 cm above the floor of the region, at its centre."""
+    def place(hang: float) -> np.ndarray:
+        box = scene.region_box(region)
+        z_floor = box.lo[2]
+        if owner is not None and scene.has_object(owner):
+            z_floor = max(z_floor, scene.world_box(owner).lo[2])
+        return np.array([box.center[0], box.center[1], z_floor + 0.03 + hang])
+    return place
+
+
+def on_place(scene: Scene, target: str) -> Callable[[float], np.ndarray]:
+    """Release point: object bottom 1.5 cm above the target's top (region or object)."""
+    def place(hang: float) -> np.ndarray:
+        if scene.has_region(target):
+            box = scene.region_box(target)
+            owner = scene.region_owner(target)
+            top = scene.world_box(owner).hi[2] if owner and scene.has_object(owner) else box.lo[2]
+        else:
+            box = scene.world_box(target)
+            top = box.hi[2]
+        return np.array([box.center[0], box.center[1], top + 0.015 + hang])
+    return place
+
+
+def spot_in(scene: Scene, region: str, place: Callable[[float], np.ndarray], k: int, n: int
+             ) -> Callable[[float], np.ndarray]:
+    """The k-th of n spots spread along a region's longer side (y if square: across the reach)."""
+    size = scene.region_box(region).size
+    axis = np.array([1.0, 0.0, 0.0]) if size[0] > 1.2 * size[1] else np.array([0.0, 1.0, 0.0])
+    span = float(size @ axis)
+    offset = (k - (n - 1) / 2) * span / n * axis
+
+    def spot(hang: float) -> np.ndarray:
+        return place(hang) + offset
+    return spot
+
+
+# ----------------------------------------------------------------------------------------
+# Making room
+# ----------------------------------------------------------------------------------------
+
+HAND_REACH = 0.11   # a rim grasp's palm reaches this far from the object's outline
+
+
+def _gap_to_box(points: np.ndarray, box: Box) -> float:
+    d = np.maximum(np.maximum(box.lo[:2] - points, points - box.hi[:2]), 0.0)
+    return float(np.linalg.norm(d, axis=1).min())
+
+
+def blocks_grasp(scene: Scene, obj: str, box: Box) -> bool:
+    """Would the box be in the way of the hand grasping ``obj`` by its rim?"""
+    return _gap_to_box(footprint(scene, obj), box) < HAND_REACH
+
+
+def staging_place(scene: Scene, obj: str, keep_clear: Box):
+    """A free spot on the table near ``obj``, out of the hand's way of ``keep_clear``."""
+    centre = scene.body_pose(obj)[0][:2]
+    outline = footprint(scene, obj) - centre
+    others = [footprint(scene, o) for o in scene.object_names() if o != obj]
+    others += [footprint(scene, f) for f in scene.fixture_names()
+               if scene.world_box(f).hi[2] > scene.world_box(obj).lo[2] + 0.01]
+    robot_xy = scene.data.xpos[scene.model.body("robot0_base").id][:2]
+    best = None
+    for dist in (0.10, 0.14, 0.18):
+        for deg in range(0, 360, 20):
+            a = math.radians(deg)
+            spot = centre + dist * np.array([math.cos(a), math.sin(a)])
+            pts = outline + spot
+            free = min((_min_dist(pts, o) for o in others), default=1.0)
+            clear = _gap_to_box(pts, keep_clear)
+            reach = float(np.linalg.norm(spot - robot_xy))
+            if reach > 0.75 or reach < 0.35:
+                continue
+            score = min(free, 0.05) + min(clear, HAND_REACH + 0.02) - 0.1 * dist
+            if best is None or score > best[0]:
+                best = (score, spot)
+    spot = best[1] if best is not None else centre
+    floor = scene.world_box(obj).lo[2]
+
+    def place(hang: float) -> np.ndarray:
+        return np.array([spot[0], spot[1], floor + 0.015 + hang])
+    return place
+
+
+def _min_dist(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1)).min())
+
+
+def _floor_top(scene: Scene, obj: str) -> float:
+    """Top of the geom under the object's middle (a plate's floor), else its bottom."""
+    ids = scene.collision_geoms(obj)
+    c = scene.body_pose(obj)[0][:2]
+    bottom = scene.world_box(obj).lo[2]
+    tops = [hi[2] for lo, hi in (geom_box(scene, g) for g in ids)
+            if np.all(lo[:2] <= c) and np.all(hi[:2] >= c) and hi[2] < bottom + 0.012]
+    return max(tops, default=bottom)

@@ -1,0 +1,72 @@
+"""Running one demo: reset to a LIBERO init state and record the demonstrator's episode."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from vivla.sim.env import LiberoEnv
+from vivla.sim.scripted.controller import ScriptedDemonstrator
+
+
+@dataclass
+class DemoResult:
+    frames: dict[str, np.ndarray]   # camera -> (T, H, W, 3) uint8, observation before action t
+    states: np.ndarray              # (T, 8) float32
+    actions: np.ndarray             # (T, 7) float32, the demonstrator's (sent unless perturbed)
+    perturbed: np.ndarray           # (T,) bool, a perturbation was sent instead
+    success: bool
+    steps: int
+    seconds: float
+
+
+def run_demo(env: LiberoEnv, demonstrator: ScriptedDemonstrator, init_state_index: int,
+             seed: int, max_steps: int, settle_steps: int = 10,
+             post_success_steps: int = 0) -> DemoResult:
+    """Reset to a LIBERO init state and run the demonstrator until success or ``max_steps``.
+
+    LIBERO's success usually fires while the object is still held (its centre is
+    already inside the target region), so with ``post_success_steps > 0`` the
+    plan goes on (release, retreat) for at most that many steps and the episode
+    counts as a success only if the goal still holds at its end.
+
+    The demonstrator's perturbations come from its own generator (``rng`` at
+    construction), not from ``seed``, which seeds the environment.
+    """
+    t0 = time.perf_counter()
+    obs = env.reset(init_state_index=init_state_index, seed=seed, settle_steps=settle_steps)
+    demonstrator.reset()
+    frames: dict[str, list[np.ndarray]] = {cam: [] for cam in obs["images"]}
+    states, actions, perturbed = [], [], []
+    success = False
+    succeeded_at = None
+    for _ in range(max_steps + post_success_steps):
+        if succeeded_at is None and len(actions) >= max_steps:
+            break
+        action = demonstrator.act()
+        for cam, img in obs["images"].items():
+            frames[cam].append(img)
+        states.append(obs["state"])
+        actions.append(action)
+        sent = demonstrator.executed(action)
+        perturbed.append(sent is not action)
+        obs, success = env.step(sent)
+        if success and succeeded_at is None:
+            succeeded_at = len(actions)
+        if succeeded_at is not None and (
+                demonstrator.done or len(actions) - succeeded_at >= post_success_steps):
+            break
+    steps = len(actions)
+    h = w = env.spec.image_size
+    return DemoResult(
+        frames={cam: (np.stack(f) if f else np.zeros((0, h, w, 3), np.uint8))
+                for cam, f in frames.items()},
+        states=np.asarray(states, dtype=np.float32).reshape(steps, 8),
+        actions=np.asarray(actions, dtype=np.float32).reshape(steps, 7),
+        perturbed=np.asarray(perturbed, dtype=bool),
+        success=bool(success),
+        steps=steps,
+        seconds=time.perf_counter() - t0,
+    )

@@ -1,0 +1,231 @@
+"""The simulator as the demonstrator sees it: gripper tables, the scene reader, rotations."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from vivla.sim.env import LiberoEnv
+
+# LIBERO's default OSC_POSE controller: |action| = 1 means 5 cm / 0.5 rad per step.
+POS_SCALE = 0.05
+ROT_SCALE = 0.5
+GRIP_OPEN, GRIP_CLOSE = -1.0, 1.0
+
+
+class UnsupportedTaskError(ValueError):
+    """The BDDL goal has a predicate (or object) this demonstrator cannot plan."""
+
+
+# ----------------------------------------------------------------------------------------
+# Grippers
+# ----------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class GripperGeometry:
+    """Parallel-jaw gripper dimensions the planner needs, in the grip-site frame (metres).
+
+    Frame convention (same for every gripper here, checked in the MuJoCo models): the
+    grip site sits between the finger pads, its x axis is the finger-closing axis and
+    its z axis the approach direction, so ``down_mat`` serves all of them. Footprints
+    are in the grasp frame (u: closing axis, v: across it), measured from the collision
+    geoms of the open gripper (``bench/gripper_geometry.py``) plus a few mm of margin.
+    """
+
+    max_grasp_width: float       # widest object side the open fingers straddle safely
+    finger_gap: float            # inner distance between the open finger pads
+    fingertip_below_site: float  # lowest fingertip point below the site (open or closing)
+    finger_depth: float          # how far below an object's top the grip site may go (palm clear)
+    hand_half: tuple[float, float]    # half-extents (u, v) of everything above hand_bottom
+    hand_bottom: float                # the palm/knuckles start this far above the site
+    finger_span: tuple[float, float]  # the open fingers below hand_bottom reach from..to along u
+    finger_half_v: float              # and this far across
+
+
+# Panda: fingertips reach ~1 cm below the site and the palm starts ~3 cm above it; the palm
+# is ~21 cm long along u; the open fingers reach from 3 to 7 cm along u and ~1.3 cm across.
+PANDA = GripperGeometry(max_grasp_width=0.072, finger_gap=0.076, fingertip_below_site=0.010,
+                        finger_depth=0.035, hand_half=(0.105, 0.038), hand_bottom=0.03,
+                        finger_span=(0.030, 0.070), finger_half_v=0.013)
+# Robotiq 2F-85 (UR5e's default): pads 9.9 cm apart when open (inner-finger links at
+# +-4.8 cm); the tips dip to 1.1 cm below the site while closing; knuckles and outer
+# links reach +-7.5 cm along u from 4.2 cm above the site, the base +-3.75 cm across
+# from 5.5 cm up; the fingers below 4.2 cm span 4.8..7.5 cm along u, +-1.35 cm across.
+ROBOTIQ_85 = GripperGeometry(max_grasp_width=0.088, finger_gap=0.096, fingertip_below_site=0.012,
+                             finger_depth=0.040, hand_half=(0.077, 0.039), hand_bottom=0.042,
+                             finger_span=(0.046, 0.077), finger_half_v=0.014)
+GRIPPER_GEOMETRY = {"PandaGripper": PANDA, "Robotiq85Gripper": ROBOTIQ_85}
+
+
+def gripper_geometry(gripper_class: str) -> GripperGeometry:
+    """Geometry of a robosuite gripper, by its model class name (e.g. ``Robotiq85Gripper``)."""
+    try:
+        return GRIPPER_GEOMETRY[gripper_class]
+    except KeyError:
+        raise UnsupportedTaskError(
+            f"no gripper geometry for {gripper_class!r}; known: {', '.join(GRIPPER_GEOMETRY)}"
+        ) from None
+
+
+# ----------------------------------------------------------------------------------------
+# Privileged view of the scene
+# ----------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Box:
+    """Axis-aligned box given by its low and high corners."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+
+    @property
+    def center(self) -> np.ndarray:
+        return 0.5 * (self.lo + self.hi)
+
+    @property
+    def size(self) -> np.ndarray:
+        return self.hi - self.lo
+
+
+class Scene:
+    """Reads poses from the live simulator.
+
+    With ``sim.hard_reset`` robosuite rebuilds the MuJoCo model on every
+    reset, so a Scene must be made after ``env.reset`` and not kept across
+    episodes.
+    """
+
+    def __init__(self, env: LiberoEnv):
+        self.rs = env.robosuite_env
+        self.sim = env.sim
+        self.model = self.sim.model._model
+        self.data = self.sim.data._data
+        gripper = self.rs.robots[0].gripper
+        self.gripper = gripper_geometry(type(gripper).__name__)
+        self._grip_site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE,
+                                            gripper.important_sites["grip_site"])
+        # All finger joints (Robotiq: 6, of which 2 actuated, the rest coupled by tendons).
+        self._finger_qpos = [self.model.jnt_qposadr[self.model.joint(j).id]
+                             for j in gripper.joints]
+        self._geoms: dict[str, np.ndarray] = {}
+
+    # -- robot ------------------------------------------------------------------------
+    def eef_pos(self) -> np.ndarray:
+        return self.data.site_xpos[self._grip_site].copy()
+
+    def eef_mat(self) -> np.ndarray:
+        return self.data.site_xmat[self._grip_site].reshape(3, 3).copy()
+
+    def finger_qpos(self) -> np.ndarray:
+        return self.data.qpos[self._finger_qpos].copy()
+
+    # -- objects ------------------------------------------------------------------------
+    def object_names(self) -> list[str]:
+        """The scene's objects, but those taken out of it (no collision geom left, see
+        ``vivla.sim.variations.remove_objects``): they are no obstacle."""
+        return [o for o in self.rs.objects_dict if len(self.collision_geoms(o))]
+
+    def fixture_names(self) -> list[str]:
+        return [f for f in getattr(self.rs, "fixtures_dict", {}) if f in self.rs.obj_body_id]
+
+    def has_object(self, name: str) -> bool:
+        return name in self.rs.objects_dict
+
+    def has_region(self, name: str) -> bool:
+        return name in getattr(self.rs, "object_sites_dict", {})
+
+    def body_id(self, obj: str) -> int:
+        return int(self.rs.obj_body_id[obj])
+
+    def body_pose(self, obj: str) -> tuple[np.ndarray, np.ndarray]:
+        b = self.body_id(obj)
+        return self.data.xpos[b].copy(), self.data.xmat[b].reshape(3, 3).copy()
+
+    def collision_geoms(self, obj: str) -> np.ndarray:
+        if obj not in self._geoms:
+            root = self.body_id(obj)
+            m = self.model
+            bodies = {root}
+            for b in range(root + 1, m.nbody):  # MuJoCo orders children after parents
+                if m.body_parentid[b] in bodies:
+                    bodies.add(b)
+            ids = [g for g in range(m.ngeom) if m.geom_bodyid[g] in bodies
+                   and (m.geom_contype[g] or m.geom_conaffinity[g])]
+            self._geoms[obj] = np.array(ids, dtype=int)
+        return self._geoms[obj]
+
+    def _geom_corners(self, obj: str) -> np.ndarray:
+        """World-frame corners of the bounding boxes of an object's collision geoms."""
+        ids = self.collision_geoms(obj)
+        aabb = self.model.geom_aabb[ids]                       # (n, 6): center, half size
+        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+        local = aabb[:, None, :3] + signs[None] * aabb[:, None, 3:]   # (n, 8, 3)
+        mats = self.data.geom_xmat[ids].reshape(-1, 3, 3)
+        return (np.einsum("nij,nkj->nki", mats, local) + self.data.geom_xpos[ids][:, None]).reshape(-1, 3)
+
+    def world_box(self, obj: str) -> Box:
+        c = self._geom_corners(obj)
+        return Box(c.min(0), c.max(0))
+
+    def local_box(self, obj: str) -> Box:
+        """Bounding box of the object in its own body frame (pose-independent shape)."""
+        pos, mat = self.body_pose(obj)
+        c = (self._geom_corners(obj) - pos) @ mat
+        return Box(c.min(0), c.max(0))
+
+    def region_box(self, region: str) -> Box:
+        """A site region as LIBERO's ``in_box`` sees it (axis-aligned, |R @ size|)."""
+        site = self.rs.object_sites_dict[region]
+        pos = self.sim.data.get_site_xpos(region).copy()
+        mat = self.sim.data.get_site_xmat(region).reshape(3, 3)
+        half = np.abs(mat @ np.asarray(site.size, dtype=float))
+        return Box(pos - half, pos + half)
+
+    def region_owner(self, region: str) -> str | None:
+        site = self.rs.object_sites_dict[region]
+        parent = getattr(site, "parent_name", None)
+        if parent in self.rs.objects_dict or parent in getattr(self.rs, "fixtures_dict", {}):
+            return parent
+        for name in list(self.rs.objects_dict) + list(getattr(self.rs, "fixtures_dict", {})):
+            if region.startswith(name + "_"):
+                return name
+        return None
+
+    def obstacle_top(self, exclude: str) -> float:
+        """Highest point of every other movable object (what a carried object must clear)."""
+        tops = [self.world_box(o).hi[2] for o in self.object_names() if o != exclude]
+        return max(tops, default=0.0)
+
+
+# ----------------------------------------------------------------------------------------
+# Rotations
+# ----------------------------------------------------------------------------------------
+
+UP = np.array([0.0, 0.0, 1.0])
+
+
+def down_mat(close_yaw: float) -> np.ndarray:
+    """Gripper pointing down, fingers closing along the horizontal angle ``close_yaw``.
+
+    The grip site's x axis is the finger-closing axis and its z axis the approach
+    direction (Panda home pose: closing along world y, i.e. yaw pi/2; UR5e with the
+    Robotiq 85: along world x, yaw 0).
+    """
+    c, s = math.cos(close_yaw), math.sin(close_yaw)
+    return np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
+
+
+def rot_error(target: np.ndarray, current: np.ndarray) -> np.ndarray:
+    """World-frame axis-angle taking ``current`` to ``target`` (OSC premultiplies deltas)."""
+    q = np.empty(4)
+    mujoco.mju_mat2Quat(q, (target @ current.T).ravel())   # w, x, y, z
+    if q[0] < 0:
+        q = -q
+    v = q[1:]
+    n = np.linalg.norm(v)
+    if n < 1e-9:
+        return np.zeros(3)
+    return v / n * 2.0 * math.atan2(n, q[0])
