@@ -12,6 +12,7 @@ stages:
     deps:
       - src/vivla/__init__.py
       - src/vivla/atomic.py
+      - src/vivla/cluster.py
       - src/vivla/cli.py
       - src/vivla/config.py
       - src/vivla/stages.py
@@ -269,6 +270,7 @@ stages:
     deps:
       - src/vivla/__init__.py
       - src/vivla/atomic.py
+      - src/vivla/cluster.py
       - src/vivla/cli.py
       - src/vivla/config.py
       - src/vivla/stages.py

@@ -23,12 +23,12 @@ import os
 import statistics
 from pathlib import Path
 
+from vivla.cluster import ray_session
 from vivla.config import ClusterParams, EvalPolicyParams, SimParams
 from vivla.eval.policies import make_policy
 from vivla.eval.policy_service import serve_policy
 from vivla.eval.protocol import Trial
 from vivla.eval.runner import TrialRunner
-from vivla.sim.cluster import ray_session
 from vivla.sim.env import EnvSpec
 
 

@@ -17,6 +17,16 @@ def prefect_server():
         yield
 
 
+def write_pid(folder) -> None:
+    """Tell ``kill_on_signal`` this process's pid (atomically: it polls for the file)."""
+    import os
+    from pathlib import Path
+
+    tmp = Path(folder, "pid.tmp")
+    tmp.write_text(str(os.getpid()))
+    os.replace(tmp, Path(folder, "pid"))
+
+
 @pytest.fixture
 def kill_on_signal(tmp_path):
     """A thread that SIGKILLs the process whose pid a job writes to ``tmp_path / "pid"`` (a

@@ -74,7 +74,7 @@ class DemoNoiseParams(StrictModel):
         default=0.15, description="Speed is multiplied by 1 + U(-s, s) per episode.")
     perturb_every_steps: NonNegFloat = Field(
         default=0.0, description="Recovery data (DART-style): mean steps between perturbations "
-        "while the gripper is open, 0 = none. A perturbation sends a push in a random direction "
+        "on the way to the first grasp, 0 = none. A perturbation sends a push in a random direction "
         "instead of the demonstrator's action; the stored actions stay the demonstrator's own, "
         "so the episode shows how to recover. Agent episodes only: expert videos are replayed "
         "from their stored actions.")

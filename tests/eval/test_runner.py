@@ -1,19 +1,19 @@
 """The trial runner on its Ray backend (simulator actors, the policy served by one actor):
 the same trials as local workers, and a killed simulator's trial reruns once."""
 
-import os
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from tests.conftest import write_pid
+from vivla.cluster import ray_session
 from vivla.config import ClusterParams, EvalPolicyParams
 from vivla.eval.policies import RandomPolicy
 from vivla.eval.policy_service import RemotePolicy, serve_policy
 from vivla.eval.protocol import Trial
 from vivla.eval.runner import TrialRunner
-from vivla.sim.cluster import ray_session
 from vivla.sim.env import EnvSpec
 
 pytestmark = pytest.mark.sim
@@ -68,7 +68,7 @@ class KilledOnce:
         def act(obs):
             if seed == 7 and not marker.exists():
                 marker.touch()
-                Path(self.folder, "pid").write_text(str(os.getpid()))
+                write_pid(self.folder)
                 time.sleep(120)
             return np.zeros(7, np.float32)
 
@@ -85,7 +85,7 @@ def test_a_killed_simulator_actor_reruns_its_trial_which_is_recorded_once(local_
     assert {(r.status, r.steps) for r in results} == {("failure", 3)}  # 7 too, in its rerun
 
 
-def test_a_policy_that_cannot_be_built_names_the_field(local_ray, tmp_path, kill_on_signal):
+def test_a_policy_that_cannot_be_built_names_the_field(local_ray, tmp_path):
     from vivla.eval.policies import PolicyLoadError
 
     with pytest.raises(PolicyLoadError, match="eval.policy.model"):

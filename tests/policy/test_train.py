@@ -180,12 +180,18 @@ def _two_process_pretrain(project: Path, tmp_path: Path, name: str, nodes: int =
                  "--node_rank", str(k), "--nproc_per_node", str(2 // nodes),
                  "--master_addr", "127.0.0.1", "--master_port", port, "-m", "vivla.cli",
                  "-p", str(params_file), "pretrain"] for k in range(nodes)]
-    procs = [subprocess.Popen(cmd, cwd=root, env=env, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for cmd in launches]
-    outs = [p.communicate(timeout=900) for p in procs]
-    for p, (_, err) in zip(procs, outs, strict=True):
-        assert p.returncode == 0, err[-3000:]
-    log = outs[0][1]  # the first launch's: rank 0 logs there
+    logs = [tmp_path / f"{name}-node{k}.log" for k in range(nodes)]  # files: no pipe fills up
+    procs = [subprocess.Popen(cmd, cwd=root, env=env, stdout=log.open("w"),
+                              stderr=subprocess.STDOUT) for cmd, log in zip(launches, logs, strict=True)]
+    try:
+        for proc in procs:
+            proc.wait(timeout=900)
+    finally:
+        for proc in procs:
+            proc.kill()
+    for proc, log in zip(procs, logs, strict=True):
+        assert proc.returncode == 0, log.read_text()[-3000:]
+    log = logs[0].read_text()  # the first launch's: rank 0 logs there
     assert json.loads((root / "metrics/pretrain.json").read_text())["processes"] == 2
     assert ("model sharded over 2 processes" in log) == (pretrain.get("sharding") == "fsdp")
     return root / "models/pretrain"

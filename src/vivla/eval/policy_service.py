@@ -87,6 +87,9 @@ def serve_policy(p: EvalPolicyParams, root: Path, seed: int, gpus: float = 0.0):
     import ray
     from ray.exceptions import RayActorError
 
+    have = ray.cluster_resources().get("GPU", 0.0)
+    if gpus > have:  # the actor would wait for them forever
+        raise PolicyLoadError(f"cluster.policy_gpus {gpus:g}: the Ray cluster has {have:g} GPU(s)")
     # No CPU reserved: the runner calls the policy only while no simulator steps.
     actor = ray.remote(num_cpus=0, num_gpus=gpus)(PolicyServer).remote(p, str(root), seed)
     try:

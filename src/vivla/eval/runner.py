@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import logging
 import multiprocessing as mp
+import pickle
 import sys
 import time
 import traceback
@@ -170,7 +171,11 @@ def _worker_main(conn, in_worker: InWorkerPolicy | None) -> None:
             cmd, arg = conn.recv()
             if cmd == "close":
                 break
-            conn.send(sim.handle(cmd, arg))
+            reply = sim.handle(cmd, arg)
+            try:
+                conn.send(reply)
+            except (pickle.PicklingError, TypeError, AttributeError):  # pickled before sent
+                conn.send(("error", traceback.format_exc()))
     except (EOFError, KeyboardInterrupt):
         pass
     finally:
@@ -225,7 +230,7 @@ class ProcessWorker:
 
 class RayWorker:
     """A simulator in a Ray actor (one CPU) somewhere on the cluster; the caller holds a
-    ``vivla.sim.cluster.ray_session``."""
+    ``vivla.cluster.ray_session``."""
 
     def __init__(self, in_worker: InWorkerPolicy | None):
         import ray
@@ -242,13 +247,17 @@ class RayWorker:
         return self.ref is not None and bool(self._ray.wait([self.ref], timeout=0)[0])
 
     def recv(self) -> tuple[str, Any]:
-        from ray.exceptions import RayActorError
+        from ray.exceptions import RayError, RayTaskError
 
         ref, self.ref = self.ref, None
         try:
             return self._ray.get(ref)
-        except RayActorError as err:
-            raise WorkerLost(f"Ray simulator actor died ({type(err).__name__})") from None
+        except RayTaskError:  # not raised by Simulator.handle, which returns its errors
+            raise
+        except RayError as err:  # the actor died, its node was lost, its result was lost
+            first = str(err).strip().splitlines()[:3]
+            raise WorkerLost(f"Ray simulator actor lost ({type(err).__name__}: "
+                             f"{' '.join(first)})") from None
 
     @staticmethod
     def wait(workers: list[RayWorker], timeout: float) -> list[RayWorker]:
@@ -317,7 +326,7 @@ class TrialRunner:
     """Runs trials with ``workers`` simulators and one (batched) policy.
 
     ``backend`` "local": worker processes here; "ray": Ray actors (the caller holds a
-    ``vivla.sim.cluster.ray_session``). A trial whose worker died reruns
+    ``vivla.cluster.ray_session``). A trial whose worker died reruns
     ``lost_worker_retries`` times in a fresh worker, then fails as an error."""
 
     def __init__(self, policy: BatchPolicy | InWorkerPolicy, spec_for: Callable[[Trial], EnvSpec],

@@ -19,6 +19,7 @@ import numpy as np
 from tqdm import tqdm
 
 from vivla.atomic import atomic_directory, write_bytes_atomic, write_text_atomic
+from vivla.cluster import ray_session
 from vivla.config import EvalPolicyParams, Params, SimParams, params_hash, sources_hash
 from vivla.data import schema
 from vivla.data.pairs import EPISODES_FILE
@@ -31,7 +32,6 @@ from vivla.eval.protocol import Expert, Trial, load_expert_table, max_steps_for,
 from vivla.eval.records import TrialRecord, TrialRecords, condition_params, records_folder
 from vivla.eval.robustness import RenderedExperts, Simulators, condition_sheet, first_frames
 from vivla.eval.runner import TrialResult, TrialRunner
-from vivla.sim.cluster import ray_session
 from vivla.sim.env import SUITE_MAX_STEPS, EnvSpec
 
 PolicyFactory = Callable[[EvalPolicyParams, Path, int], Any]
@@ -85,7 +85,7 @@ def trial_code_fingerprint() -> str:
 
     here = Path(__file__).parent
     src = here.parent
-    files = sorted(Path(vivla.sim.__file__).parent.glob("*.py")) + [
+    files = sorted(Path(vivla.sim.__file__).parent.rglob("*.py")) + [
         here / "protocol.py", here / "runner.py", here / "policies.py", here / "robustness.py",
         src / "policy" / "inference.py", src / "models" / "vivla" / "decoding.py"]
     return sources_hash(files)
@@ -215,7 +215,8 @@ def run_eval_libero(params: Params, root: Path, tracker=None,
     cluster = params.cluster
     if todo:
         with ray_session(cluster) if cluster.backend == "ray" else nullcontext():
-            if cluster.backend == "ray" and policy_factory is None:
+            # a model is served from one actor; the random and scripted checks need none
+            if cluster.backend == "ray" and policy_factory is None and ev.policy.kind == "vivla":
                 policy = serve_policy(ev.policy, root, ev.seed, cluster.policy_gpus)
             else:
                 policy = (policy_factory or make_policy)(ev.policy, root, ev.seed)

@@ -19,8 +19,8 @@ from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any, TypeVar
 
+from vivla.cluster import run_jobs_on_ray
 from vivla.config import ClusterParams
-from vivla.sim.cluster import run_jobs_on_ray
 from vivla.sim.env import EnvSpec, LiberoEnv
 
 J = TypeVar("J")
@@ -55,7 +55,7 @@ def exit_with_parent(parent_pid: int) -> None:
 def run_jobs(fn: Callable[[J], R], jobs: Iterable[J], workers: int,
              cluster: ClusterParams | None = None) -> Iterator[tuple[J, R]]:
     """Yield ``(job, fn(job))`` as jobs finish; ``workers == 1`` runs in this process, and
-    ``cluster.backend == "ray"`` on Ray (``vivla.sim.cluster``).
+    ``cluster.backend == "ray"`` on Ray (``vivla.cluster``).
 
     An exception in a job propagates (after the other running jobs are
     cancelled), so a failing stage stops instead of silently losing work.

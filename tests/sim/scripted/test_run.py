@@ -71,6 +71,8 @@ def test_perturbed_demo_stores_the_corrections_and_still_succeeds(env, monkeypat
     assert p[i:i + 8].all()
     assert np.linalg.norm(pushed.states[i + 8, :3] - pushed.states[i, :3]) > 0.02
     assert pushed.steps > plain.steps  # recovering costs steps
+    closed = int(np.argmax(pushed.actions[:, 6] > 0))  # the first grasp
+    assert closed > 0 and not p[closed:].any()  # never pushed while holding or after
 
 
 def test_ur5e_demo_succeeds_and_releases():

@@ -10,7 +10,7 @@ from vivla.config import DemoNoiseParams
 from vivla.sim.env import LiberoEnv
 from vivla.sim.scripted.phases import EpisodeParams, Phase, PlanContext
 from vivla.sim.scripted.planner import plan_goal
-from vivla.sim.scripted.scene import GRIP_OPEN, POS_SCALE, ROT_SCALE, Scene, rot_error
+from vivla.sim.scripted.scene import GRIP_CLOSE, GRIP_OPEN, POS_SCALE, ROT_SCALE, Scene, rot_error
 
 
 class ScriptedDemonstrator:
@@ -37,6 +37,9 @@ class ScriptedDemonstrator:
         self.phase_log: list[tuple[str, int, float]] = []
         self._push_left = 0
         self._push = np.zeros(3)
+        self._push_phase: Phase | None = None
+        self._push_rng: np.random.Generator | None = None
+        self._closed_once = False
 
     # -- public API -----------------------------------------------------------------------
     def reset(self) -> None:
@@ -54,6 +57,10 @@ class ScriptedDemonstrator:
         self._prev_eef = scene.eef_pos()
         self.phase_log = []
         self._push_left = 0
+        self._closed_once = False
+        # pushes draw from their own stream: the plan's noise does not depend on their timing
+        self._push_rng = (np.random.default_rng(self.rng.integers(2**63))
+                          if self.noise.perturb_every_steps > 0 else None)
         self._advance()
 
     @property
@@ -90,6 +97,7 @@ class ScriptedDemonstrator:
             return np.array([0, 0, 0, 0, 0, 0, self._gripper], dtype=np.float32)
         ph.steps += 1
         self._gripper = ph.gripper
+        self._closed_once |= ph.gripper == GRIP_CLOSE
         if ph.align_xy is not None and np.linalg.norm(err[:2]) > ph.align_xy:
             err = np.array([err[0], err[1], 0.0])
         return self._action(err, vel, rerr, ph)
@@ -98,16 +106,22 @@ class ScriptedDemonstrator:
         """The action to send for ``act()``'s ``action``: itself, or during a perturbation
         (``noise.perturb_*``) a push that the following actions correct. The caller stores
         ``action``, so an episode teaches the way back (DART-style recovery data)."""
-        n = self.noise
-        if self._push_left == 0 and n.perturb_every_steps > 0 and self._phase is not None \
-                and self._phase.gripper == GRIP_OPEN and self.rng.random() < 1 / n.perturb_every_steps:
-            d = self.rng.normal(size=3)
+        n, ph = self.noise, self._phase
+        # Only on the way to the first grasp, where the policy's misses happen: a push
+        # while holding, releasing or after success would undo the task, not teach it.
+        pushable = ph is not None and ph.gripper == GRIP_OPEN and not self._closed_once
+        if self._push_left and (ph is not self._push_phase or not pushable):
+            self._push_left = 0   # a push ends with its phase
+        if self._push_left == 0 and self._push_rng is not None and pushable \
+                and self._push_rng.random() < 1 / n.perturb_every_steps:
+            d = self._push_rng.normal(size=3)
             d[2] = abs(d[2])  # horizontal or up: a push into the table could break the scene
             self._push = n.perturb_magnitude * d / np.linalg.norm(d)
-            self._push_left = n.perturb_steps
+            self._push_left, self._push_phase = n.perturb_steps, ph
         if self._push_left == 0:
             return action
         self._push_left -= 1
+        ph.steps -= 1  # a pushed step does not use up the phase's step budget
         sent = action.copy()
         sent[:3] = self._push
         return sent

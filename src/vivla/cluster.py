@@ -60,7 +60,9 @@ def ray_session(cluster: ClusterParams) -> Iterator[Any]:
     if cluster.address is None:
         kwargs["num_cpus"] = cluster.num_cpus
     try:
-        ray.init(address=cluster.address, **kwargs)
+        # "local": Ray would otherwise join a cluster named by RAY_ADDRESS or one that
+        # `ray start` left running on this machine
+        ray.init(address=cluster.address or "local", **kwargs)
     except Exception as err:
         raise ClusterError(f"cluster.address {cluster.address!r}: cannot connect to Ray "
                            f"({type(err).__name__}: {err})") from err

@@ -1,13 +1,13 @@
-"""vivla.sim.cluster: jobs as Ray tasks on a local Ray of 2 CPUs, as run_jobs runs them."""
+"""vivla.cluster: jobs as Ray tasks on a local Ray of 2 CPUs, as run_jobs runs them."""
 
-import os
 import time
 from pathlib import Path
 
 import pytest
 
+from tests.conftest import write_pid
+from vivla.cluster import ClusterError, ray_session, run_jobs_on_ray
 from vivla.config import ClusterParams
-from vivla.sim.cluster import ClusterError, ray_session, run_jobs_on_ray
 from vivla.sim.workers import run_jobs
 
 RAY = ClusterParams(backend="ray", num_cpus=2)
@@ -45,7 +45,7 @@ def _killed_once(args):
     runs = Path(folder, f"runs-{x}")
     runs.write_text(runs.read_text() + "x" if runs.exists() else "x")
     if x == 1 and len(runs.read_text()) == 1:
-        Path(folder, "pid").write_text(str(os.getpid()))
+        write_pid(folder)
         time.sleep(120)
     return x * 10
 
