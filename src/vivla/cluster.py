@@ -14,15 +14,12 @@ already done, so nothing is lost or counted twice.
 
 from __future__ import annotations
 
-import logging
 import os
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from typing import Any, TypeVar
 
 from vivla.config import ClusterParams
-
-log = logging.getLogger(__name__)
 
 J = TypeVar("J")
 R = TypeVar("R")
