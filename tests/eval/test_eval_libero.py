@@ -116,7 +116,8 @@ def test_interrupted_evaluation_resumes_and_gives_the_same_table(tmp_path):
 
 
 def test_the_ray_backend_gives_the_records_of_local_workers(tmp_path):
-    """cluster.backend ray: a local Ray of 2 CPUs, simulator actors, the policy in one actor."""
+    """cluster.backend ray: a local Ray of 2 CPUs and simulator actors (a model policy would
+    be served from one actor: tests/eval/test_runner.py)."""
     experts = [{"robot": "Panda", "init": 9}, {"robot": "Panda", "init": 8}]
     params = eval_params(trials_per_task=3, max_steps=20)
     on_ray = params.model_copy(update={"cluster": params.cluster.model_copy(
@@ -136,7 +137,8 @@ def test_the_ray_backend_gives_the_records_of_local_workers(tmp_path):
 
     assert records(ray_root) == records(local_root)
     assert remote["throughput"]["backend"] == "ray"
-    assert remote["throughput"]["policy_service"]["calls"] == remote["throughput"]["policy_calls"]
+    # only a model is served from an actor; the random check runs on the driver
+    assert "policy_service" not in remote["throughput"]
 
 
 def test_a_simulator_error_fails_one_trial_and_the_run_goes_on(caplog):
