@@ -32,6 +32,17 @@ def trials(tasks: list[int], per_task: int, steps: int) -> list[Trial]:
             for t in tasks for i in range(per_task)]
 
 
+def add_trial_args(ap: argparse.ArgumentParser, steps: int) -> None:
+    """The trials and rendering both evaluation benches run (bench/ray_backend.py too)."""
+    ap.add_argument("--steps", type=int, default=steps, help="steps per trial")
+    ap.add_argument("--trials", type=int, default=2, help="trials per task")
+    ap.add_argument("--tasks", type=int, nargs="+", default=[0, 1])
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--chunk", type=int, default=1, help="actions per policy call")
+    ap.add_argument("--image-size", type=int, default=128)
+    ap.add_argument("--cameras", nargs="+", default=["agentview", "robot0_eye_in_hand"])
+
+
 def measure(workers: int, args, sim: SimParams) -> dict:
     policy = make_policy(EvalPolicyParams(kind=args.policy, model=args.model,
                                           chunk_size=args.chunk), Path.cwd())
@@ -48,13 +59,7 @@ def measure(workers: int, args, sim: SimParams) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--steps", type=int, default=150, help="steps per trial")
-    ap.add_argument("--trials", type=int, default=2, help="trials per task")
-    ap.add_argument("--tasks", type=int, nargs="+", default=[0, 1])
-    ap.add_argument("--repeats", type=int, default=2)
-    ap.add_argument("--chunk", type=int, default=1, help="actions per policy call")
-    ap.add_argument("--image-size", type=int, default=128)
-    ap.add_argument("--cameras", nargs="+", default=["agentview", "robot0_eye_in_hand"])
+    add_trial_args(ap, steps=150)
     ap.add_argument("--no-hard-reset", action="store_true",
                     help="keep the model across resets (eval default: rebuild it per trial)")
     ap.add_argument("--policy", default="random", choices=["random", "scripted", "vivla"])

@@ -23,18 +23,14 @@ import os
 import statistics
 from pathlib import Path
 
+from eval_throughput import add_trial_args, trials  # this script's folder
+
 from vivla.cluster import ray_session
 from vivla.config import ClusterParams, EvalPolicyParams, SimParams
 from vivla.eval.policies import make_policy
 from vivla.eval.policy_service import serve_policy
-from vivla.eval.protocol import Trial
 from vivla.eval.runner import TrialRunner
 from vivla.sim.env import EnvSpec
-
-
-def trials(tasks: list[int], per_task: int, steps: int) -> list[Trial]:
-    return [Trial("libero_object", t, "seen", i, "no_video", "none", seed=i, max_steps=steps)
-            for t in tasks for i in range(per_task)]
 
 
 def measure(backend: str, workers: int, args, sim: SimParams) -> dict:
@@ -59,13 +55,7 @@ def measure(backend: str, workers: int, args, sim: SimParams) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--steps", type=int, default=100, help="steps per trial")
-    ap.add_argument("--trials", type=int, default=2, help="trials per task")
-    ap.add_argument("--tasks", type=int, nargs="+", default=[0, 1])
-    ap.add_argument("--repeats", type=int, default=2)
-    ap.add_argument("--chunk", type=int, default=1, help="actions per policy call")
-    ap.add_argument("--image-size", type=int, default=128)
-    ap.add_argument("--cameras", nargs="+", default=["agentview", "robot0_eye_in_hand"])
+    add_trial_args(ap, steps=100)
     ap.add_argument("--policy", default="random", choices=["random", "vivla"])
     ap.add_argument("--model", default=None, help="model folder for --policy vivla")
     ap.add_argument("--out", default=None, help="also write the results as JSON here")
