@@ -39,6 +39,7 @@ demos:                        # stage `demos`: scripted privileged demonstrator
     perturb_every_steps: 0      # recovery data: mean steps between pushes (0 = none)
     perturb_steps: 8            # length of one push
     perturb_magnitude: 0.5      # its translation action (1 = 5 cm/step)
+    unperturbed_attempts: 0     # the first N attempts of an agent task: clean, expert-video material
   output: data/demos
   contact_sheet: reports/demos_contact_sheet.png
   success_table: reports/demos_success.md   # successes / attempts per task and robot

@@ -78,6 +78,10 @@ class DemoNoiseParams(StrictModel):
         "instead of the demonstrator's action; the stored actions stay the demonstrator's own, "
         "so the episode shows how to recover. Agent episodes only: expert videos are replayed "
         "from their stored actions.")
+    unperturbed_attempts: NonNegInt = Field(
+        default=0, description="The first N attempts of each agent task are not perturbed, so "
+        "the agent's robot keeps clean episodes (inits first_init_state + 0..N-1): only those can "
+        "be expert videos, and lat_eval compares robots on them.")
     perturb_steps: PosInt = Field(default=8, description="Length of one perturbation (steps).")
     perturb_magnitude: Annotated[float, Field(gt=0.0, le=1.0)] = Field(
         default=0.5, description="Translation action of a perturbation (|action| = 1 is 5 cm "

@@ -14,13 +14,13 @@ from vivla.data.store import EpisodeStoreWriter
 STOVE, PLATE, KNOB = "put the bowl on the stove", "put the bowl on the plate", "turn on the stove"
 
 
-def _episode(rng, task, robot, role, task_index, init, suite="libero_goal"):
+def _episode(rng, task, robot, role, task_index, init, suite="libero_goal", pushed=0):
     n = 3
     return Episode(task=task, frames={"observation.images.agentview":
                                       rng.integers(0, 255, (n, 8, 8, 3), dtype=np.uint8)},
                    state=np.zeros((n, 8), np.float32), action=np.zeros((n, 7), np.float32),
                    embodiment=robot, role=role, suite=suite, suite_task_index=task_index,
-                   init_state_index=init)
+                   init_state_index=init, perturbed_steps=pushed)
 
 
 @pytest.fixture(scope="module")
@@ -35,6 +35,8 @@ def project(tmp_path_factory):
         _episode(rng, KNOB, "Panda", "agent", 7, 0),
         # Imported, no LIBERO metadata, but an unseen task's instruction: must be unseen.
         _episode(rng, "Put the bowl on the plate", "Panda", "agent", -1, -1, suite=""),
+        # Recovery data (pushed): an agent, never an expert video.
+        _episode(rng, STOVE, "Panda", "agent", 1, 3, pushed=2),
     ]
     writer = EpisodeStoreWriter(root / "data/demos", fps=20)
     for i, ep in enumerate(eps):
@@ -52,7 +54,8 @@ def test_pairs_respect_split_init_states_and_similarity(project):
     root, metrics = project
     pairs = pd.read_parquet(root / "data/pairs/pairs.parquet")
     episodes = pd.read_parquet(root / "data/pairs/episodes.parquet")
-    assert list(episodes.split) == ["seen"] * 3 + ["unseen"] * 3 + ["seen", "unseen"]
+    assert list(episodes.split) == ["seen"] * 3 + ["unseen"] * 3 + ["seen", "unseen", "seen"]
+    assert episodes.perturbed_steps.tolist() == [0] * 8 + [2]
     assert {"expert_episode", "agent_episode", "similarity", "expert_embodiment",
             "agent_embodiment", "suite", "split"} <= set(pairs.columns)
     for p in pairs.itertuples():
@@ -67,8 +70,11 @@ def test_pairs_respect_split_init_states_and_similarity(project):
     # Agent 0 (stove, init 0): the UR5e expert shares its init state -> only episode 1.
     assert pairs[pairs.agent_row == 0].expert_row.tolist() == [1]
     assert set(pairs[pairs.agent_row == 1].expert_row) == {0, 2}
+    assert 8 not in set(pairs.expert_row) and set(pairs[pairs.agent_row == 8].expert_row) <= {0, 1, 2}
     assert metrics["agent_episodes_without_expert"] == 1             # the knob episode
-    assert metrics["pairs_by_split"] == {"seen": 3, "unseen": len(pairs) - 3}
+    pushed_agent = int((pairs.agent_row == 8).sum())
+    assert pushed_agent and metrics["pairs_by_split"] == {"seen": 3 + pushed_agent,
+                                                          "unseen": len(pairs) - 3 - pushed_agent}
     assert metrics["unseen_instructions"] == [PLATE]
 
 

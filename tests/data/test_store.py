@@ -181,6 +181,35 @@ def test_missing_episode_column(tmp_path, episodes):
         EpisodeStore(root)
 
 
+def test_a_store_written_before_perturbed_steps_existed_reads_it_as_zero(tmp_path, episodes):
+    root = tmp_path / "store"
+    write(root, episodes)
+    path = root / schema.EPISODES_PATH.format(chunk_index=0, file_index=0)
+    pq.write_table(pq.read_table(path).drop(["vivla/perturbed_steps"]), path)
+    store = EpisodeStore(root)
+    assert [e["vivla/perturbed_steps"] for e in store.episodes] == [0, 0, 0]
+    assert store.load_episode(0).perturbed_steps == 0
+
+
+def test_a_per_frame_flag_is_a_scalar_column_and_must_agree_with_its_count(tmp_path, episodes):
+    ep = episodes[0]
+    pushed = np.zeros((ep.length, 1), np.int64)
+    pushed[2:5] = 1
+    ep.extra[schema.PERTURBED_KEY] = pushed
+    with pytest.raises(ValueError, match="'perturbed_steps' is 0 but extra 'action.perturbed' marks 3"):
+        ep.validate()
+    ep.perturbed_steps = 3
+    for other in episodes[1:]:
+        other.extra[schema.PERTURBED_KEY] = np.zeros((other.length, 1), np.int64)
+    store = write(tmp_path / "store", episodes)
+    # shape [1] is a scalar column in LeRobot's layout, as info.json declares it
+    table = pq.read_table(tmp_path / "store" / schema.DATA_PATH.format(chunk_index=0, file_index=0))
+    assert table.schema.field(schema.PERTURBED_KEY).type == pa.int64()
+    assert store.features[schema.PERTURBED_KEY]["shape"] == [1]
+    np.testing.assert_array_equal(store.read_vectors(0, schema.PERTURBED_KEY), pushed)
+    assert store.load_episode(0).perturbed_steps == 3 and store.episodes[0]["vivla/perturbed_steps"] == 3
+
+
 def test_not_a_store(tmp_path):
     with pytest.raises(StoreError, match="not found"):
         EpisodeStore(tmp_path / "nothing")

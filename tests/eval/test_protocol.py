@@ -17,13 +17,15 @@ from vivla.eval.runner import TaskQueue
 
 def _table(rows):
     return pd.DataFrame([{"store": "data/demos", "episode_index": i, "embodiment": emb,
-                          "suite": suite, "suite_task_index": task, "init_state_index": init}
-                         for i, (emb, suite, task, init) in enumerate(rows)])
+                          "suite": suite, "suite_task_index": task, "init_state_index": init,
+                          "perturbed_steps": pushed}
+                         for i, (emb, suite, task, init, pushed) in enumerate(rows)])
 
 
-EXPERTS = _table([("Panda", "libero_object", 4, 0), ("Panda", "libero_object", 4, 1),
-                  ("Panda", "libero_object", 4, 2), ("UR5e", "libero_object", 4, 0),
-                  ("Panda", "libero_object", 3, 5), ("Panda", "libero_goal", 4, 7)])
+EXPERTS = _table([("Panda", "libero_object", 4, 0, 0), ("Panda", "libero_object", 4, 1, 0),
+                  ("Panda", "libero_object", 4, 2, 0), ("UR5e", "libero_object", 4, 0, 0),
+                  ("Panda", "libero_object", 3, 5, 0), ("Panda", "libero_goal", 4, 7, 0),
+                  ("Panda", "libero_object", 4, 3, 12), ("Panda", "libero_object", 3, 6, 9)])
 
 
 def _ev(**kw):
@@ -44,7 +46,8 @@ def test_experts_come_from_the_same_task_and_embodiment_never_the_trials_init_st
             e = choose_expert(EXPERTS, "libero_object", 4, "Panda", init,
                               np.random.default_rng(seed))
             assert e.init_state_index != init and e.embodiment == "Panda"
-            assert e.episode_index in (0, 1, 2)  # not task 3's nor libero_goal's episode
+            # not task 3's nor libero_goal's episode, nor the perturbed episode 6
+            assert e.episode_index in (0, 1, 2)
     assert choose_expert(EXPERTS, "libero_object", 4, "UR5e", 0, np.random.default_rng(0)) is None
 
 
@@ -52,7 +55,7 @@ def test_other_task_video_comes_from_another_task_of_the_suite():
     for seed in range(20):
         e = choose_expert(EXPERTS, "libero_object", 4, "Panda", 0, np.random.default_rng(seed),
                           other_task=True)
-        assert e.episode_index == 4              # task 3's; never task 4's nor libero_goal's
+        assert e.episode_index == 4   # task 3's unperturbed; never task 4's nor libero_goal's
     plan = plan_trials(_ev(conditions=["full", "other_task_video"]), SplitParams(), EXPERTS)
     other = [t for t in plan.trials if t.condition == "other_task_video"]
     assert [t.expert.episode_index for t in other] == [4, 4, 4]
@@ -159,7 +162,7 @@ ROBUST = {"view": {"camera": {"orbit_deg": 15}}, "layout": {"layout": {"resample
 
 
 def test_robustness_conditions_are_planned_with_their_changes_and_the_full_inputs():
-    experts = pd.concat([EXPERTS, _table([("UR5e", "libero_object", 4, -1)])],
+    experts = pd.concat([EXPERTS, _table([("UR5e", "libero_object", 4, -1, 0)])],
                         ignore_index=True)
     plan = plan_trials(_ev(conditions=["full", "view", "layout"], robustness=ROBUST,
                            expert_embodiments=["Panda", "UR5e"]), SplitParams(), experts)

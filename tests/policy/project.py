@@ -11,11 +11,13 @@ import pyarrow.parquet as pq
 from tests.latent.squares import MOVES, square_episode
 from tests.models.vivla.tiny_policy import TEST_BACKBONE
 from vivla.config import parse_params
+from vivla.data import schema
 from vivla.data.pairs import EPISODES_FILE, PAIRS_FILE
 from vivla.data.store import EpisodeStoreWriter
 
 HORIZON = 4
 UNSEEN_TASK = "move the square down"
+PUSHED_FRAMES = [3, 4]
 
 
 def policy_params(**policy_overrides):
@@ -47,6 +49,11 @@ def write_project(root):
                 ep.frames["observation.images.wrist"] = 255 - ep.frames["observation.images.agentview"]
                 ep.action = np.tile(np.r_[np.eye(7)[t] * 0.5, [1.0 if init else -1.0]][:7],
                                     (len(ep.action), 1)).astype(np.float32)
+                # the Panda's third scene was pushed at frames 3 and 4 (recovery data)
+                pushed = np.zeros((len(ep.action), 1), np.int64)
+                pushed[PUSHED_FRAMES] = robot == "Panda" and init == 2
+                ep.extra[schema.PERTURBED_KEY] = pushed
+                ep.perturbed_steps = int(pushed.sum())
                 writer.add(ep, f"e{k}")
                 rows.append({"store": "data/demos", "episode_index": k, "instruction": task,
                              "embodiment": robot, "role": ep.role, "suite": "synthetic",

@@ -67,3 +67,23 @@ def test_a_wrist_view_model_gets_both_cameras_of_the_same_frame(policy_project):
     with pytest.raises(ValueError, match="wrist_image_key"):
         PairDataset(policy_project, "data/pairs", "data/lat_labels", config,
                     "observation.images.agentview", 4, 20.0, wrist_image_key=None)
+
+
+def test_a_chunk_ends_where_a_recovery_push_left_its_stored_actions(policy_project):
+    from tests.policy.project import PUSHED_FRAMES
+    from vivla.data import schema
+
+    params = policy_params(model={"action_chunk": 4})
+    config = policy_config(params.policy, {"codebook_size": 8, "num_latent_tokens": 2, "horizon": 4})
+    data = dataset(params, policy_project, config)
+    store = data.store("data/demos")
+    pushed = [e for e in range(len(store)) if store.episode_meta(e)["vivla/perturbed_steps"]]
+    assert pushed and PUSHED_FRAMES == [3, 4]
+    ep = pushed[0]
+    # from frame t, action t + j follows the stored actions t .. t + j - 1: none may be pushed
+    masks = {t: data.agent_step("data/demos", ep, t)[3].tolist() for t in (0, 1, 3, 4, 5)}
+    assert masks == {0: [1, 1, 1, 1], 1: [1, 1, 1, 0], 3: [1, 0, 0, 0], 4: [1, 0, 0, 0],
+                     5: [1, 1, 1, 1]}
+    clean = next(e for e in range(len(store)) if e not in pushed)
+    assert data.agent_step("data/demos", clean, 3)[3].tolist() == [1, 1, 1, 1]
+    assert schema.PERTURBED_KEY in store.features

@@ -7,6 +7,8 @@ from typing import Any
 
 import numpy as np
 
+from vivla.data import schema
+
 
 @dataclass
 class Episode:
@@ -31,10 +33,11 @@ class Episode:
     init_state_index: int = -1
     source: str = ""
     seed: int = -1
+    perturbed_steps: int = 0   # frames whose sent action was a perturbation (schema.PERTURBED_KEY)
     extra: dict[str, np.ndarray] = field(default_factory=dict)
 
     META_FIELDS = ("embodiment", "role", "suite", "suite_task_index", "split", "success",
-                   "init_state_index", "source", "seed")
+                   "init_state_index", "source", "seed", "perturbed_steps")
 
     @property
     def length(self) -> int:
@@ -61,3 +64,7 @@ class Episode:
         for key, arr in self.extra.items():
             if arr.ndim != 2 or arr.shape[0] != t:
                 raise ValueError(f"{where}: extra '{key}' must be ({t}, D), got {arr.shape}")
+        pushed = self.extra.get(schema.PERTURBED_KEY)
+        if pushed is not None and int(pushed.sum()) != self.perturbed_steps:
+            raise ValueError(f"{where}: field 'perturbed_steps' is {self.perturbed_steps} but "
+                             f"extra '{schema.PERTURBED_KEY}' marks {int(pushed.sum())} frames")

@@ -57,6 +57,7 @@ def episode_table(stores: dict[str, EpisodeStore], split: TaskSplit) -> pd.DataF
                 "suite": suite or "", "suite_task_index": task_index,
                 "init_state_index": int(ep["vivla/init_state_index"]),
                 "length": int(ep["length"]),
+                "perturbed_steps": int(ep["vivla/perturbed_steps"]),
                 "split": split.of(suite, task_index if task_index >= 0 else None, instruction),
             })
     return pd.DataFrame(rows)
@@ -135,8 +136,10 @@ def build_pairs(episodes: pd.DataFrame, instructions: pd.DataFrame, emb: np.ndar
     # A scene is one task's initial state; -1 (unknown init state) never excludes a pair.
     scene = np.where(init >= 0, pd.factorize(episodes.instruction_id * (init.max() + 1) + init)[0],
                      -1)
-    is_expert = (episodes.embodiment.isin(p.expert_embodiments).to_numpy()
-                 if p.expert_embodiments is not None else np.ones(len(episodes), bool))
+    # A perturbed episode's video shows pushes, not the task done well: never an expert video.
+    is_expert = (episodes.perturbed_steps == 0).to_numpy()
+    if p.expert_embodiments is not None:
+        is_expert &= episodes.embodiment.isin(p.expert_embodiments).to_numpy()
     sampler = PairSampler(similar, episodes.instruction_id.to_numpy(), is_expert, scene,
                           exclude_same_scene=p.exclude_same_init)
     agents = np.flatnonzero(episodes.role.isin(p.agent_roles).to_numpy())

@@ -46,6 +46,9 @@ CAMERA_FEATURES = {
 }
 STATE_KEY = "observation.state"
 ACTION_KEY = "action"
+# Per frame, 1 where the demonstrator's stored action was not the one sent (a recovery push,
+# ``demos.noise.perturb_*``): the next state did not follow from the stored action.
+PERTURBED_KEY = "action.perturbed"
 # End-effector position (3), axis-angle orientation (3), gripper finger qpos (2).
 STATE_NAMES = ["eef_x", "eef_y", "eef_z", "eef_ax", "eef_ay", "eef_az", "gripper_l", "gripper_r"]
 ACTION_NAMES = ["dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper"]
@@ -83,6 +86,7 @@ VIVLA_EPISODE_COLUMNS = {
     "vivla/init_state_index": pa.int64(),  # LIBERO init state the episode started from
     "vivla/source": pa.string(),  # "scripted", "libero_hdf5", "lerobot", ...
     "vivla/seed": pa.int64(),
+    "vivla/perturbed_steps": pa.int64(),  # steps whose sent action was a perturbation
 }
 VIVLA_EPISODE_DEFAULTS = {
     "vivla/embodiment": "Panda",
@@ -94,7 +98,10 @@ VIVLA_EPISODE_DEFAULTS = {
     "vivla/init_state_index": -1,
     "vivla/source": "",
     "vivla/seed": -1,
+    "vivla/perturbed_steps": 0,
 }
+# Columns added after stores were first written: a store without one reads its default.
+LATER_EPISODE_COLUMNS = ("vivla/perturbed_steps",)
 
 
 def feature_arrow_type(feature: dict) -> pa.DataType:

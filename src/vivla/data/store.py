@@ -56,9 +56,11 @@ def decode_png(data: bytes) -> np.ndarray:
 
 
 def _vector_array(values: np.ndarray, dtype: pa.DataType) -> pa.Array:
+    """(T, D) values as a column: fixed-size lists, or scalars where D == 1 (as
+    ``schema.feature_arrow_type`` declares a feature of shape [1])."""
     values = np.ascontiguousarray(values)
     flat = pa.array(values.reshape(-1), type=dtype)
-    return pa.FixedSizeListArray.from_arrays(flat, values.shape[1])
+    return flat if values.shape[1] == 1 else pa.FixedSizeListArray.from_arrays(flat, values.shape[1])
 
 
 def _image_array(frames: np.ndarray) -> pa.Array:
@@ -383,6 +385,10 @@ class EpisodeStore:
         rows: list[dict[str, Any]] = []
         for path in files:
             table = lerobot_meta.read_parquet(path, StoreError)
+            for name in schema.LATER_EPISODE_COLUMNS:
+                if name not in table.column_names:
+                    table = table.append_column(pa.field(name, want[name]), pa.array(
+                        [schema.VIVLA_EPISODE_DEFAULTS[name]] * len(table), type=want[name]))
             for name, typ in want.items():
                 if name not in table.column_names:
                     raise StoreError(f"{path}: field '{name}' is missing")
@@ -466,7 +472,8 @@ class EpisodeStore:
         """A (T, D) array of a vector feature (all frames, or the given indices)."""
         col = self._column(episode_index, key)
         dim = self.features[key]["shape"][0]
-        values = col.flatten().to_numpy(zero_copy_only=False).reshape(len(col), dim)
+        flat = col.flatten() if pa.types.is_fixed_size_list(col.type) else col
+        values = flat.to_numpy(zero_copy_only=False).reshape(len(col), dim)
         return values if frames is None else values[np.asarray(frames)]
 
     def read_frames(self, episode_index: int, key: str,

@@ -29,7 +29,7 @@ from vivla.sim.env import SUITE_MAX_STEPS
 
 NO_EXPERT = "none"  # expert embodiment of the no_video condition (no video is shown)
 EXPERT_COLUMNS = ("store", "episode_index", "embodiment", "suite", "suite_task_index",
-                  "init_state_index")
+                  "init_state_index", "perturbed_steps")
 
 
 class ProtocolError(ValueError):
@@ -113,15 +113,17 @@ def load_expert_table(path: str | Path) -> pd.DataFrame:
 def choose_expert(table: pd.DataFrame, suite: str, task_index: int, embodiment: str,
                   init_state_index: int, rng: np.random.Generator,
                   other_task: bool = False) -> Expert | None:
-    """A random episode of the same task and embodiment not recorded from ``init_state_index``
-    (``other_task``: of any OTHER task of the suite, the wrong-video control).
+    """A random unperturbed episode of the same task and embodiment not recorded from
+    ``init_state_index`` (``other_task``: of any OTHER task of the suite, the wrong-video
+    control). A perturbed episode (recovery pushes) is never an expert video.
 
     An episode whose init state is unknown (-1, e.g. imported) is admissible, as in
     the ``pairs`` stage; the record keeps the expert's init state for auditing.
     """
     same_task = table.suite_task_index == task_index
     rows = table[(table.suite == suite) & (~same_task if other_task else same_task)
-                 & (table.embodiment == embodiment) & (table.init_state_index != init_state_index)]
+                 & (table.embodiment == embodiment) & (table.init_state_index != init_state_index)
+                 & (table.perturbed_steps == 0)]
     if rows.empty:
         return None
     rows = rows.sort_values(["store", "episode_index"])

@@ -146,6 +146,11 @@ class PairDataset:
         idx = np.arange(t, t + c.action_chunk)
         mask = (idx < length).astype(np.float32)
         actions = s.read_vectors(ep, schema.ACTION_KEY, np.minimum(idx, length - 1))
+        if schema.PERTURBED_KEY in s.features:
+            # Action t + j is a target from frame t only if the stored actions t .. t + j - 1
+            # were the ones sent: after a recovery push the trajectory left them.
+            pushed = s.read_vectors(ep, schema.PERTURBED_KEY, np.minimum(idx, length - 1))[:, 0]
+            mask[1:] *= np.cumsum(pushed[:-1]) == 0
         return obs, codes[steps], actions, mask
 
     def sample(self, rng: np.random.Generator, mix: SampleMix, action_mean: np.ndarray,

@@ -48,6 +48,20 @@ def test_demos_stage_writes_a_store_of_successful_episodes_and_metrics(tmp_path)
 
 
 @pytest.mark.sim
+def test_perturbed_episodes_record_their_pushed_frames_and_the_first_attempts_stay_clean(tmp_path):
+    from vivla.data import schema
+
+    params = _params_file(tmp_path, episodes=2, max_attempts_per_task=3,
+                          noise={"perturb_every_steps": 15, "unperturbed_attempts": 1})
+    metrics = run_stage("demos", params, [], tmp_path)
+    store = EpisodeStore(tmp_path / "data/demos")
+    assert len(store) == 2 and metrics["perturbed_step_share"] > 0
+    first, later = (store.load_episode(i) for i in range(2))
+    assert first.perturbed_steps == 0 and not first.extra[schema.PERTURBED_KEY].any()
+    assert later.perturbed_steps == int(later.extra[schema.PERTURBED_KEY].sum()) >= 8
+
+
+@pytest.mark.sim
 def test_interrupted_demos_resume_without_redoing_attempts(tmp_path, monkeypatch):
     params = _params_file(tmp_path, episodes=2, max_attempts_per_task=3)
 
@@ -185,16 +199,18 @@ def test_jobs_cover_every_robot_and_task_longest_suite_first():
     assert {j.max_steps for j in jobs if j.spec.suite == "libero_object"} == {400}
 
 
-def test_only_agent_episodes_are_perturbed():
-    from vivla.config import parse_params
+def test_only_agent_episodes_past_the_unperturbed_attempts_are_perturbed():
+    from vivla.config import DemoNoiseParams
 
-    # an expert's video is re-rendered by replaying its stored actions, which a push breaks
-    params = parse_params({"demos": {"tasks": [0], "noise": {"perturb_every_steps": 30},
-                                     "robots": [{"robot": "Panda"},
-                                                {"robot": "UR5e", "role": "expert"}]}})
-    noise = {j.role: j.noise for j in scripted_demos.demo_jobs(params, Path("/tmp/x"))}
-    assert noise["agent"].perturb_every_steps == 30 and noise["expert"].perturb_every_steps == 0
-    assert noise["expert"].approach_offset_m == noise["agent"].approach_offset_m
+    # an expert's video is re-rendered by replaying its stored actions, which a push breaks;
+    # the agent's first attempts stay clean so its robot has expert videos too
+    noise = DemoNoiseParams(perturb_every_steps=30, unperturbed_attempts=2)
+    rates = {(role, k): scripted_demos.attempt_noise(noise, role, k).perturb_every_steps
+             for role in ("agent", "expert") for k in range(4)}
+    assert rates == {("agent", 0): 0, ("agent", 1): 0, ("agent", 2): 30, ("agent", 3): 30,
+                     ("expert", 0): 0, ("expert", 1): 0, ("expert", 2): 0, ("expert", 3): 0}
+    assert scripted_demos.attempt_noise(noise, "expert", 3).approach_offset_m == \
+        noise.approach_offset_m
 
 
 @pytest.mark.sim

@@ -104,7 +104,8 @@ def record_task(job: TaskJob) -> list[AttemptRecord]:
             env = LiberoEnv(job.spec)
         seed = attempt_seed(job.seed, suite, task, k, job.spec.robot)
         init_index = (job.first_init_state + k) % N_INIT_STATES
-        demo = ScriptedDemonstrator(env, job.noise, np.random.default_rng(seed))
+        noise = attempt_noise(job.noise, job.role, k)
+        demo = ScriptedDemonstrator(env, noise, np.random.default_rng(seed))
         try:
             result = run_demo(env, demo, init_state_index=init_index, seed=seed,
                               max_steps=job.max_steps, settle_steps=job.settle_steps,
@@ -136,7 +137,8 @@ def record_task(job: TaskJob) -> list[AttemptRecord]:
                 action=np.asarray(result.actions, dtype=np.float32),
                 embodiment=job.spec.robot, role=job.role, suite=suite, suite_task_index=task,
                 split="train", success=True, init_state_index=init_index, source="scripted",
-                seed=seed)
+                seed=seed, perturbed_steps=int(result.perturbed.sum()),
+                extra={schema.PERTURBED_KEY: result.perturbed[:, None].astype(np.int64)})
             writer.add(episode, key)
             successes += 1
         write_json_atomic(rec_path, asdict(rec))
@@ -154,7 +156,7 @@ def demo_jobs(params: Params, root: Path) -> list[TaskJob]:
                 episodes=r.episodes_per_task, max_attempts=d.max_attempts_per_task,
                 first_init_state=r.first_init_state,
                 max_steps=d.max_steps_for(suite), settle_steps=params.sim.settle_steps,
-                seed=d.seed, noise=demo_noise(d.noise, r.role),
+                seed=d.seed, noise=d.noise,
                 post_success_steps=d.post_success_steps,
                 store=str(root / d.output), fps=float(params.sim.control_freq))
         for r in d.robots for suite in d.suites for t in tasks
@@ -163,11 +165,13 @@ def demo_jobs(params: Params, root: Path) -> list[TaskJob]:
     return sorted(jobs, key=lambda j: j.spec.suite != "libero_10")
 
 
-def demo_noise(noise: DemoNoiseParams, role: str) -> DemoNoiseParams:
-    """An expert's episode is replayed from its stored actions (the robustness conditions
-    re-render it), so only agent episodes get perturbations, whose stored actions are not
-    the ones sent."""
-    return noise if role == "agent" else noise.model_copy(update={"perturb_every_steps": 0.0})
+def attempt_noise(noise: DemoNoiseParams, role: str, attempt: int) -> DemoNoiseParams:
+    """The noise of one attempt. Perturbations only in agent episodes past the first
+    ``unperturbed_attempts``: an expert video is replayed from its stored actions (the
+    robustness conditions re-render it), and a perturbed episode's were not the ones sent."""
+    if role == "agent" and attempt >= noise.unperturbed_attempts:
+        return noise
+    return noise.model_copy(update={"perturb_every_steps": 0.0})
 
 
 def demo_code_fingerprint() -> str:
