@@ -52,7 +52,8 @@ def synthetic_episodes(n: int, instructions: list[str], rng: np.random.Generator
         "embodiment": np.where(rng.random(n) < 0.5, "Panda", "UR5e"),
         "role": np.where(rng.random(n) < 0.6, "agent", "expert"),
         "suite": "synthetic", "suite_task_index": instr, "init_state_index": rng.integers(0, 50, n),
-        "length": 100, "split": np.where(unseen_instr[instr], "unseen", "seen"),
+        "length": 100, "perturbed_steps": 0,
+        "split": np.where(unseen_instr[instr], "unseen", "seen"),
     })
 
 

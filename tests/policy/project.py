@@ -58,7 +58,7 @@ def write_project(root):
                 rows.append({"store": "data/demos", "episode_index": k, "instruction": task,
                              "embodiment": robot, "role": ep.role, "suite": "synthetic",
                              "suite_task_index": t, "init_state_index": init,
-                             "length": len(ep.action),
+                             "length": len(ep.action), "perturbed_steps": ep.perturbed_steps,
                              "split": "unseen" if task == UNSEEN_TASK else "seen",
                              "instruction_id": t})
                 k += 1
@@ -69,7 +69,8 @@ def write_project(root):
     pairs = []
     for a in table[table.embodiment == "Panda"].itertuples():
         for e in table[(table.instruction == a.instruction) & (table.episode_index != a.episode_index)
-                       & (table.init_state_index != a.init_state_index)].itertuples():
+                       & (table.init_state_index != a.init_state_index)
+                       & (table.perturbed_steps == 0)].itertuples():   # as the pairs stage does
             pairs.append({"expert_store": e.store, "expert_episode": e.episode_index,
                           "agent_store": a.store, "agent_episode": a.episode_index,
                           "expert_row": e.Index, "agent_row": a.Index, "similarity": 1.0,

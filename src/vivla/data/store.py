@@ -282,6 +282,8 @@ class EpisodeStoreWriter:
                        "dataset_from_index": index, "dataset_to_index": index + n,
                        "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0}
                 row.update({f"vivla/{k}": v for k, v in meta["meta"].items()})
+                for name in schema.LATER_EPISODE_COLUMNS:   # a shard written before it existed
+                    row.setdefault(name, schema.VIVLA_EPISODE_DEFAULTS[name])
                 row["vivla/key"] = key
                 episodes.append(row)
                 index += n

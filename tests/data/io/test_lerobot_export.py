@@ -122,3 +122,18 @@ def test_export_refuses_and_replaces(tmp_path, lerobot_dir, monkeypatch):
     monkeypatch.undo()
     export_lerobot(store, out, overwrite=True)
     assert len(EpisodeStore(out)) == 2
+
+
+def test_the_push_flags_survive_export_and_import_without_being_asked_for(tmp_path):
+    from tests.data.episodes import make_episode, write
+
+    rng = np.random.default_rng(0)
+    eps = [make_episode(rng, 6, "pick up the soup", init_state_index=i) for i in range(2)]
+    for ep, pushed in zip(eps, ([0, 1, 1, 0, 0, 0], [0] * 6), strict=True):
+        ep.extra = {schema.PERTURBED_KEY: np.asarray(pushed, np.int64)[:, None]}
+        ep.perturbed_steps = sum(pushed)
+    store = write(tmp_path / "store", eps)
+    export_lerobot(store, tmp_path / "lerobot")
+    back = import_lerobot(tmp_path / "lerobot", tmp_path / "back")
+    assert [e["vivla/perturbed_steps"] for e in back.episodes] == [2, 0]
+    np.testing.assert_array_equal(back.read_vectors(0, schema.PERTURBED_KEY)[:, 0], [0, 1, 1, 0, 0, 0])

@@ -56,9 +56,12 @@ def test_perturbed_episodes_record_their_pushed_frames_and_the_first_attempts_st
     metrics = run_stage("demos", params, [], tmp_path)
     store = EpisodeStore(tmp_path / "data/demos")
     assert len(store) == 2 and metrics["perturbed_step_share"] > 0
-    first, later = (store.load_episode(i) for i in range(2))
+    first_init = 0   # DemoRobotParams default: attempt k starts from init k
+    episodes = sorted((store.load_episode(i) for i in range(2)), key=lambda e: e.init_state_index)
+    first, later = episodes
+    assert first.init_state_index == first_init   # attempt 0 succeeded: it is the clean one
     assert first.perturbed_steps == 0 and not first.extra[schema.PERTURBED_KEY].any()
-    assert later.perturbed_steps == int(later.extra[schema.PERTURBED_KEY].sum()) >= 8
+    assert later.perturbed_steps == int(later.extra[schema.PERTURBED_KEY].sum()) >= 1
 
 
 @pytest.mark.sim

@@ -326,6 +326,8 @@ def load_episode(folder: LeRobotFolder, ep: Mapping[str, Any], cameras: dict[str
     fields = {name: ep[f"vivla/{name}"] for name in Episode.META_FIELDS
               if f"vivla/{name}" in ep and ep[f"vivla/{name}"] is not None}
     fields.update({k: v for k, v in meta.items() if v is not None})
+    if schema.PERTURBED_KEY in extra:   # the count follows the per-frame flags
+        fields["perturbed_steps"] = int(extra[schema.PERTURBED_KEY].sum())
     fields["source"] = SOURCE
     return Episode(task=folder.tasks[int(task_idx[0])], frames=frames,
                    state=state.astype(np.float32), action=action.astype(np.float32),
@@ -381,6 +383,9 @@ def import_lerobot(folder: str | Path, out: str | Path, *, cameras: Mapping[str,
     cams = resolve_cameras(src, cameras)
     widths = {state_key: src.check_vector_feature(state_key, "state", _FLOAT_DTYPES),
               action_key: src.check_vector_feature(action_key, "action", _FLOAT_DTYPES)}
+    if schema.PERTURBED_KEY in src.features and schema.PERTURBED_KEY not in extra_keys:
+        # which stored actions were not the ones sent: training needs it to read the actions
+        extra_keys = [*extra_keys, schema.PERTURBED_KEY]
     for key in extra_keys:
         widths[key] = src.check_vector_feature(key, "extra", _NUMERIC_DTYPES)
     needed = {"episode_index": "int64", "frame_index": "int64", "timestamp": "float32",

@@ -130,9 +130,10 @@ def load_video(task: RealTaskParams, root: Path) -> np.ndarray:
             store = EpisodeStore(root / task.store)
             episode = task.episode
             if episode is None:
-                found = [i for i, ep in enumerate(store.episodes)
+                found = [i for i, ep in enumerate(store.episodes)   # never a pushed episode
                          if ep["tasks"][0] == task.instruction
-                         and ep["vivla/embodiment"] == task.expert_embodiment]
+                         and ep["vivla/embodiment"] == task.expert_embodiment
+                         and not ep["vivla/perturbed_steps"]]
                 if not found:
                     raise SessionError(f"{where}.expert_embodiment: {store.root} has no "
                                        f"{task.expert_embodiment} episode of {task.instruction!r}")

@@ -53,7 +53,7 @@ class PolicySample:
     expert_codes: np.ndarray | None = None     # (video_latents, l_z) code indices
     agent_codes: np.ndarray | None = None      # (agent_latents, l_z)
     actions: np.ndarray | None = None          # (chunk, action_dim), normalised
-    action_mask: np.ndarray | None = None      # (chunk,) 1 = a real step, 0 = past the end
+    action_mask: np.ndarray | None = None      # (chunk,) 1 = a target, 0 = past the end or after a push
     insert_group: int | None = None            # localisation: observation placed before this group
     state: np.ndarray | None = None            # (state_dim,) proprioceptive state, robot units
 
