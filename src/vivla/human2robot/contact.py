@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vivla.human2robot.demo_format import HumanDemo
-from vivla.human2robot.hand import digit_points
+from vivla.human2robot.hand import FINGER_RADIUS, digit_points
 
 
 class ContactError(ValueError):
@@ -37,11 +37,25 @@ def posed_points(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
 
 
 def hand_object_distances(demo: HumanDemo) -> np.ndarray:
-    """(T, K) distance of the hand's thumb and index to every object, per frame."""
+    """(T, K) distance of the surface of the hand's thumb and index (``FINGER_RADIUS`` around
+    their bones) to every object, per frame; negative where the keypoints say the finger
+    sinks into it."""
     hand = digit_points(demo.keypoints_world())
     poses = demo.object_poses_world()
     return np.array([[cloud_distance(hand[t], posed_points(demo.object_points[name], poses[t, k]))
-                      for k, name in enumerate(demo.object_names)] for t in range(demo.length)])
+                      for k, name in enumerate(demo.object_names)]
+                     for t in range(demo.length)]) - FINGER_RADIUS
+
+
+def median_filter(series: np.ndarray, frames: int) -> np.ndarray:
+    """A running median over ``frames`` (odd) along axis 0, edges repeated: the estimators'
+    per-frame noise would otherwise split one contact into many."""
+    if frames <= 1:
+        return np.asarray(series)
+    half = frames // 2
+    padded = np.concatenate([series[:1].repeat(half, 0), series, series[-1:].repeat(half, 0)])
+    windows = np.lib.stride_tricks.sliding_window_view(padded, frames, axis=0)
+    return np.median(windows, axis=-1)
 
 
 def contact_intervals(distance: np.ndarray, eps: float) -> list[tuple[int, int]]:
@@ -69,9 +83,10 @@ class Segmentation:
     target_distance: float  # their distance when the contact ends (m)
 
 
-def segment(demo: HumanDemo, hand_eps: float) -> Segmentation:
-    """Contact start and end of the longest hand-object contact, and its target object."""
-    dist = hand_object_distances(demo)
+def segment(demo: HumanDemo, hand_eps: float, smooth_frames: int = 1) -> Segmentation:
+    """Contact start and end of the longest hand-object contact (distances median-filtered over
+    ``smooth_frames``), and its target object."""
+    dist = median_filter(hand_object_distances(demo), smooth_frames)
     best: tuple[int, int, int] | None = None
     for k in range(dist.shape[1]):
         for s, e in contact_intervals(dist[:, k], hand_eps):

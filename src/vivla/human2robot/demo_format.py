@@ -148,11 +148,12 @@ def read_geometry(path: Path, points: int = 2048) -> np.ndarray:
 
     if not path.exists():
         raise DemoFormatError(f"{path}: missing (an object's geometry)")
-    mesh = o3d.io.read_triangle_mesh(str(path))
-    if len(mesh.triangles):
-        cloud = mesh.sample_points_uniformly(number_of_points=points)
-    else:
-        cloud = o3d.io.read_point_cloud(str(path))
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        mesh = o3d.io.read_triangle_mesh(str(path))   # warns on a point cloud: not a problem
+        if len(mesh.triangles):
+            cloud = mesh.sample_points_uniformly(number_of_points=points)
+        else:
+            cloud = o3d.io.read_point_cloud(str(path))
     pts = np.asarray(cloud.points, dtype=np.float64)
     if not len(pts) or not np.isfinite(pts).all():
         raise DemoFormatError(f"{path}: no readable mesh or point cloud (open3d read "

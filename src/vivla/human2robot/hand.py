@@ -22,6 +22,8 @@ MIDDLE = (9, 10, 11, 12)
 RING = (13, 14, 15, 16)
 LITTLE = (17, 18, 19, 20)
 THUMB_TIP, INDEX_TIP = THUMB[-1], INDEX[-1]
+# An adult finger's radius about its bones: the hand's surface is this far from its keypoints.
+FINGER_RADIUS = 0.008
 # The bones of the two digits that touch an object in a pinch grasp (for contact distances).
 DIGIT_BONES = ((WRIST, 1), (1, 2), (2, 3), (3, 4), (WRIST, 5), (5, 6), (6, 7), (7, 8))
 BONES = DIGIT_BONES + tuple(

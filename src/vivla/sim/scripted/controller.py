@@ -12,15 +12,31 @@ from vivla.sim.scripted.phases import EpisodeParams, Phase, PlanContext
 from vivla.sim.scripted.planner import plan_goal
 from vivla.sim.scripted.scene import GRIP_CLOSE, GRIP_OPEN, POS_SCALE, ROT_SCALE, Scene, rot_error
 
+# The OSC moves the eef ~1/4 of a commanded delta per step; delta = 2*error - 1*velocity
+# settles a 15 cm move in ~14 steps with < 1 mm overshoot (measured).
+POS_GAIN = 2.0
+POS_DAMP = 1.0
+ROT_GAIN = 1.5
+
+
+def servo_action(err: np.ndarray, vel: np.ndarray, rerr: np.ndarray, speed_limit: float,
+                 gripper: float) -> np.ndarray:
+    """The OSC action that moves the grip site by ``err`` (m) and turns it by ``rerr``
+    (world axis-angle), damped by its velocity ``vel`` (m/step), translation at most
+    ``speed_limit`` (1 = 5 cm/step)."""
+    arm = np.zeros(6)
+    arm[:3] = (POS_GAIN * err - POS_DAMP * vel) / POS_SCALE
+    limit = min(1.0, speed_limit)
+    peak = np.abs(arm[:3]).max()
+    if peak > limit:   # scale, not clip per axis, so the path stays straight
+        arm[:3] *= limit / peak
+    arm[3:] = np.clip(ROT_GAIN * rerr / ROT_SCALE, -1.0, 1.0)
+    return np.concatenate([np.clip(arm, -1.0, 1.0), [gripper]]).astype(np.float32)
+
 
 class ScriptedDemonstrator:
     """Privileged waypoint controller; ``act()`` reads the simulator and returns an action."""
 
-    # The OSC moves the eef ~1/4 of a commanded delta per step; delta = 2*error - 1*velocity
-    # settles a 15 cm move in ~14 steps with < 1 mm overshoot (measured).
-    POS_GAIN = 2.0
-    POS_DAMP = 1.0
-    ROT_GAIN = 1.5
     ROT_TOL = 0.08   # rad, orientation must be this close before a phase finishes
 
     def __init__(self, env: LiberoEnv, noise: DemoNoiseParams | None = None,
@@ -138,13 +154,4 @@ class ScriptedDemonstrator:
             self._done = True
 
     def _action(self, err: np.ndarray, vel: np.ndarray, rerr: np.ndarray, ph: Phase) -> np.ndarray:
-        p = self.ctx.params
-        arm = np.zeros(6)
-        arm[:3] = (self.POS_GAIN * err - self.POS_DAMP * vel) / POS_SCALE
-        limit = min(1.0, ph.speed * p.speed)
-        peak = np.abs(arm[:3]).max()
-        if peak > limit:   # scale, not clip per axis, so the path stays straight
-            arm[:3] *= limit / peak
-        arm[3:] = np.clip(self.ROT_GAIN * rerr / ROT_SCALE, -1.0, 1.0)
-        action = np.concatenate([np.clip(arm, -1.0, 1.0), [ph.gripper]])
-        return action.astype(np.float32)
+        return servo_action(err, vel, rerr, ph.speed * self.ctx.params.speed, ph.gripper)
