@@ -30,6 +30,52 @@ stages:
     metrics:
       - ${metrics_dir}/demos.json:
           cache: false
+  human_demos:
+    cmd: vivla human_demos
+    deps:
+      - src/vivla/__init__.py
+      - src/vivla/atomic.py
+      - src/vivla/cluster.py
+      - src/vivla/cli.py
+      - src/vivla/config.py
+      - src/vivla/stages.py
+      - src/vivla/tracking.py
+      - src/vivla/data
+      - src/vivla/human2robot
+      - src/vivla/sim
+    params:
+      - sim
+      - human2robot.synthetic
+    outs:
+      - ${human2robot.synthetic.output}
+    metrics:
+      - ${metrics_dir}/human_demos.json:
+          cache: false
+  human2robot:
+    cmd: vivla human2robot
+    deps:
+      - src/vivla/__init__.py
+      - src/vivla/atomic.py
+      - src/vivla/cluster.py
+      - src/vivla/cli.py
+      - src/vivla/config.py
+      - src/vivla/stages.py
+      - src/vivla/tracking.py
+      - src/vivla/data
+      - src/vivla/human2robot
+      - src/vivla/sim
+      - ${human2robot.demos}
+    params:
+      - sim
+      - human2robot
+    outs:
+      - ${human2robot.output}
+      - ${human2robot.report}
+    plots:
+      - ${human2robot.grid}
+    metrics:
+      - ${metrics_dir}/human2robot.json:
+          cache: false
   pairs:
     cmd: vivla pairs
     deps:
@@ -42,6 +88,7 @@ stages:
       - src/vivla/data
       - src/vivla/sim
       - ${demos.output}
+      - ${human2robot.output}
     params:
       - split
       - pairs

@@ -260,6 +260,49 @@ tracking:                     # MLflow (MLFLOW_TRACKING_URI overrides tracking_u
   artifact_dir: mlartifacts
   enabled: true
 
+human2robot:                  # stages human_demos, human2robot (README "Human2Robot")
+  synthetic:                  # stage human_demos: a hand along scripted trajectories, robot hidden
+    suite: libero_object
+    tasks: [0]
+    init_states: [10]            # one demonstration per task and init state
+    max_steps: 300
+    post_success_steps: 30    # the hand lets go and retreats after LIBERO's success
+    hand_size: [0.9, 1.1]     # range of a demonstration's hand scale
+    keypoint_noise_m: 0.002   # per-keypoint noise, as an estimator's
+    points_per_object: 1024
+    workers: 1
+    seed: 0
+    output: data/human_demos
+  demos: data/human_demos     # the input: a folder of demonstration folders (README: the format)
+  robots: [Panda]            # who executes every demonstration
+  contact_m: 0.005            # contact when the hand's surface is this close to the object
+  contact_smooth_frames: 5    # running median of the distances first (odd)
+  grasp:                      # optimisation around the hand's grasp at contact start
+    candidates: 256
+    position_std_m: 0.01
+    rotation_std_deg: 15.0
+    min_region_points: 8      # object points between the jaws
+    closeness_weight: 0.5     # score = stability - weight * distance to the hand's grasp
+  execution:                  # the robot following the retargeted trajectory
+    position_tolerance_m: 0.01
+    rotation_tolerance_rad: 0.15
+    max_steps_per_frame: 6    # a frame not reached by then is passed
+    grasp_tolerance_m: 0.004  # settle this close before closing
+    grasp_settle_steps: 40
+    close_steps: 12
+    open_steps: 8
+    final_steps: 20
+    speed: 1.0                # translation limit (1 = 5 cm/step)
+  augmentations:              # each robot episode also rendered under each (paper: view, texture, light)
+    camera_left: {camera: {orbit_deg: 20}}
+    floor_texture: {textures: {floorplane: tex-wall}}
+    light_dim: {lighting: {scale: 0.5, offset: 0.05, noise: 0.1}}
+  workers: 1
+  seed: 0
+  output: data/human2robot    # stores human/ (expert videos) and robot/ (agent episodes)
+  report: reports/human2robot.md
+  grid: reports/human2robot_grid.png
+
 cluster:                      # where demos / eval_libero run their simulators (README "Scaling out")
   backend: local              # local: worker processes here; ray: actors on a Ray cluster
   address: null               # ray: null starts a local Ray; auto joins `ray start`'s cluster

@@ -170,6 +170,7 @@ SLICE = [  # one seen task, a Panda agent episode and a UR5e expert one, a few t
     "policy.posttrain.steps=2", "policy.posttrain.warmup_steps=1", "policy.posttrain.log_every=1",
     "eval.tasks={libero_object: [0]}", "eval.trials_per_task=1", "eval.max_steps=4",
     "eval.videos_per_task=0", "eval.workers=1", "eval.expert_embodiments=[UR5e]",
+    "human2robot.augmentations={}",
 ]
 
 

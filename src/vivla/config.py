@@ -709,6 +709,100 @@ class ClusterParams(StrictModel):
         "many times before it counts as an error; a hung one is killed and not rerun.")
 
 
+class SyntheticHumanParams(StrictModel):
+    """Stage ``human_demos``: synthetic human demonstrations (a hand driven along the scripted
+    demonstrator's trajectories, rendered with the robot hidden), the input ``human2robot`` is
+    tested and measured on where no human video exists."""
+
+    suite: Suite = "libero_object"
+    tasks: list[TaskIndex] = Field(default=[0], min_length=1)
+    init_states: list[Annotated[int, Field(ge=0, le=49)]] = Field(
+        default=[10], min_length=1, description="One demonstration per task and init state.")
+    max_steps: PosInt = 300
+    post_success_steps: NonNegInt = Field(
+        default=30, description="The hand goes on after LIBERO's success: lets go and retreats.")
+    hand_size: tuple[float, float] = Field(
+        default=(0.9, 1.1), description="Range of a demonstration's hand scale (1 = adult hand).")
+    keypoint_noise_m: NonNegFloat = Field(
+        default=0.002, description="Std of every keypoint's offset per frame, as an estimator's.")
+    points_per_object: PosInt = 1024
+    workers: PosInt = 1
+    seed: int = 0
+    output: str = "data/human_demos"
+
+
+class GraspSearchParams(StrictModel):
+    """Grasp optimisation: candidates around the hand's grasp at contact start."""
+
+    candidates: PosInt = 256
+    position_std_m: NonNegFloat = 0.01
+    rotation_std_deg: NonNegFloat = 15.0
+    min_region_points: PosInt = Field(
+        default=8, description="Object points between the jaws for a grasp to hold anything.")
+    closeness_weight: NonNegFloat = Field(
+        default=0.5, description="score = stability - weight * distance to the hand's grasp "
+        "(in units of the sampling stds).")
+
+
+class TrajectoryExecutionParams(StrictModel):
+    """How the robot follows a retargeted trajectory (``human2robot.execute``)."""
+
+    position_tolerance_m: NonNegFloat = 0.01
+    rotation_tolerance_rad: NonNegFloat = 0.15
+    max_steps_per_frame: PosInt = Field(
+        default=6, description="A frame not reached within this many steps is passed anyway.")
+    grasp_tolerance_m: NonNegFloat = Field(
+        default=0.004, description="How close to the grasp before the fingers close.")
+    grasp_settle_steps: NonNegInt = 40
+    close_steps: NonNegInt = Field(default=12, description="The fingers' closing time.")
+    open_steps: NonNegInt = 8
+    final_steps: NonNegInt = Field(default=20, description="Held still after the last frame.")
+    speed: Annotated[float, Field(gt=0.0, le=1.0)] = Field(
+        default=1.0, description="Translation limit (1 = 5 cm per step).")
+
+
+class Human2RobotParams(StrictModel):
+    """Stage ``human2robot``: human demonstrations to robot episodes (the paper's Human2Robot)."""
+
+    synthetic: SyntheticHumanParams = SyntheticHumanParams()
+    demos: str = Field(default="data/human_demos",
+                       description="Folder of human demonstration folders (the input format).")
+    robots: list[Robot] = Field(default=["Panda"], min_length=1,
+                                description="Who executes every demonstration.")
+    contact_m: NonNegFloat = Field(
+        default=0.005, description="eps of the contact markers: hand surface to object points.")
+    contact_smooth_frames: PosInt = Field(
+        default=5, description="Running median of the distances before the threshold (odd).")
+    grasp: GraspSearchParams = GraspSearchParams()
+    execution: TrajectoryExecutionParams = TrajectoryExecutionParams()
+    augmentations: dict[str, RobustnessConditionParams] = Field(
+        default_factory=dict, description="Name -> camera / lighting / textures: each robot "
+        "episode is also rendered under each (the paper's demonstration augmentations).")
+    workers: PosInt = 1
+    seed: int = 0
+    output: str = Field(default="data/human2robot", description="Two episode stores: human/ "
+                        "(the videos, experts) and robot/ (the executions, agents).")
+    report: str = "reports/human2robot.md"
+    grid: str = Field(default="reports/human2robot_grid.png",
+                      description="Human frame, robot frame and every augmentation, side by side.")
+
+    @field_validator("contact_smooth_frames")
+    @classmethod
+    def _odd(cls, v: int) -> int:
+        if v % 2 == 0:
+            raise ValueError(f"must be odd (a centred window), got {v}")
+        return v
+
+    @field_validator("augmentations")
+    @classmethod
+    def _render_only(cls, v: dict[str, RobustnessConditionParams]) -> dict[str, RobustnessConditionParams]:
+        for name, c in v.items():
+            if c.layout is not None:
+                raise ValueError(f"{name}: layout changes move objects, which breaks the replay "
+                                 "of an execution; augmentations are camera, lighting and textures")
+        return v
+
+
 class Params(StrictModel):
     """The whole ``params.yaml``: one section per stage plus shared settings."""
 
@@ -726,6 +820,7 @@ class Params(StrictModel):
     eval: EvalParams = EvalParams()
     tracking: TrackingParams = TrackingParams()
     cluster: ClusterParams = ClusterParams()
+    human2robot: Human2RobotParams = Human2RobotParams()
     ablations: dict[str, dict[str, list[str]]] = Field(
         default_factory=dict, description="Named sweeps (the paper's Table 4 and its language / "
         "video table): sweep -> variant -> param overrides (`key.path=value`, as `vivla -s` "

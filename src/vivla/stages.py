@@ -45,6 +45,10 @@ def _stages(*stages: Stage) -> dict[str, Stage]:
 STAGES: dict[str, Stage] = _stages(
     Stage("demos", "record scripted LIBERO demonstrations into an episode store", "demos",
           "vivla.data.sources.scripted_demos:run_demos"),
+    Stage("human_demos", "synthetic human demonstrations (a hand along scripted trajectories)",
+          "human2robot", "vivla.human2robot.stage:run_human_demos"),
+    Stage("human2robot", "turn human demonstrations into robot episodes (Panda, UR5e) and "
+          "expert videos", "human2robot", "vivla.human2robot.stage:run_human2robot"),
     Stage("pairs", "pair expert videos with agent episodes of similar instructions", "pairs",
           "vivla.data.pairs:run_pairs"),
     Stage("lat_train", "train the latent action tokenizer variants (A3C, baselines)", "lat",

@@ -287,3 +287,12 @@ def test_a_store_split_over_data_files_reads_the_same_and_caches_as_asked(tmp_pa
         for i in (0, 1, 2, 0):
             np.testing.assert_array_equal(s.read_vectors(i, "action"), episodes[i].action)
     assert len(bounded._cache) == 1 and len(unbounded._cache) == 3
+
+
+def test_an_expert_video_without_actions_round_trips(tmp_path, episodes):
+    for ep in episodes:
+        ep.action = np.zeros((ep.length, 0), np.float32)
+    store = write(tmp_path / "store", episodes)
+    assert store.features["action"]["shape"] == [0]
+    assert store.load_episode(1).action.shape == (5, 0)
+    assert store.verify()["ok"]

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from vivla.human2robot.convert import ConversionParams, convert
+from vivla.config import Human2RobotParams
+from vivla.human2robot.convert import convert
 from vivla.human2robot.demo_format import read_human_demo
 
 pytestmark = pytest.mark.sim
@@ -15,7 +16,7 @@ def test_the_panda_does_the_task_the_hand_showed(soup_demo):
     folder, _, _ = soup_demo
     demo = read_human_demo(folder)
     with LiberoEnv(EnvSpec("libero_object", 0, image_size=64, cameras=("agentview",))) as env:
-        conv = convert(demo, env, ConversionParams(), np.random.default_rng(0), seed=1)
+        conv = convert(demo, env, Human2RobotParams(), np.random.default_rng(0), seed=1)
     report = conv.report(demo)
     assert report["success"], report
     assert report["grasped_object_correct"] and report["target_object"] == "basket_1"
@@ -32,4 +33,4 @@ def test_a_demo_of_another_scene_is_refused(soup_demo):
     with LiberoEnv(EnvSpec("libero_object", 1, image_size=64, cameras=("agentview",))) as env, \
             pytest.raises(ValueError, match="recorded in libero_object task 0, the environment "
                                             "is libero_object task 1"):
-        convert(demo, env, ConversionParams(), np.random.default_rng(0), seed=1)
+        convert(demo, env, Human2RobotParams(), np.random.default_rng(0), seed=1)

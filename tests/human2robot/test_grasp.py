@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from tests.human2robot.shapes import DOWN, box_points, pose
+from vivla.config import GraspSearchParams
 from vivla.human2robot.grasp import (
     GraspError,
-    GraspSearch,
     check_grasp,
     in_grip_frame,
     optimise_grasp,
@@ -44,7 +44,7 @@ def test_the_optimum_fixes_a_colliding_hand_grasp_and_stays_close_to_it():
     box_pose = pose((0.3, -0.1, 0.5))
     moved = hand.copy()
     moved[:3, 3] += box_pose[:3, 3]
-    res = optimise_grasp(moved, BOX, box_pose, PANDA, GraspSearch(candidates=300), rng)
+    res = optimise_grasp(moved, BOX, box_pose, PANDA, GraspSearchParams(candidates=300), rng)
     assert not res.hand_feasible and 0 < res.feasible < res.drawn == 300
     local = in_grip_frame(BOX @ box_pose[:3, :3].T + box_pose[:3, 3], res.pose)
     assert check_grasp(local, PANDA, 8) == ""
@@ -54,7 +54,7 @@ def test_the_optimum_fixes_a_colliding_hand_grasp_and_stays_close_to_it():
 
 
 def test_a_feasible_hand_grasp_is_kept_when_nothing_is_better():
-    res = optimise_grasp(_grip((0, 0, 0.02)), BOX, np.eye(4), PANDA, GraspSearch(candidates=64),
+    res = optimise_grasp(_grip((0, 0, 0.02)), BOX, np.eye(4), PANDA, GraspSearchParams(candidates=64),
                          np.random.default_rng(1))
     assert res.hand_feasible
     # a nearby candidate may win on stability, never by much distance
@@ -64,7 +64,7 @@ def test_a_feasible_hand_grasp_is_kept_when_nothing_is_better():
 def test_no_feasible_grasp_names_the_demo_and_the_reasons():
     with pytest.raises(GraspError, match=r"soup-3: none of 32 grasps near the hand's is feasible "
                                          r"\(object not between the jaws: 32\)"):
-        optimise_grasp(_grip((0, 0, 0.5)), BOX, np.eye(4), PANDA, GraspSearch(candidates=32),
+        optimise_grasp(_grip((0, 0, 0.5)), BOX, np.eye(4), PANDA, GraspSearchParams(candidates=32),
                        np.random.default_rng(0), where="soup-3")
 
 

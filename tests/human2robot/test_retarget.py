@@ -4,8 +4,9 @@ carried with the grasp, the release shifted with it."""
 import numpy as np
 
 from tests.human2robot.shapes import DOWN, pick_and_place_demo
+from vivla.config import GraspSearchParams
 from vivla.human2robot.contact import segment
-from vivla.human2robot.grasp import GraspSearch, optimise_grasp, rotation_about, rotation_angle
+from vivla.human2robot.grasp import optimise_grasp, rotation_about, rotation_angle
 from vivla.human2robot.gripper_pose import gripper_from_hand
 from vivla.human2robot.retarget import partial_rotation, robot_trajectory
 from vivla.sim.scripted.scene import GRIP_CLOSE, GRIP_OPEN, PANDA
@@ -27,7 +28,7 @@ def test_the_trajectory_meets_the_grasp_follows_the_object_and_lets_go():
     seg = segment(demo, hand_eps=0.005)
     poses = demo.object_poses_world()
     grasp = optimise_grasp(track.pose(seg.contact_start), demo.object_points["box"],
-                           poses[seg.contact_start, 0], PANDA, GraspSearch(candidates=128),
+                           poses[seg.contact_start, 0], PANDA, GraspSearchParams(candidates=128),
                            np.random.default_rng(0))
     traj = robot_trajectory(track, seg, grasp, poses)
     b, e = seg.contact_start, seg.contact_end

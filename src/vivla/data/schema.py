@@ -113,6 +113,8 @@ def feature_arrow_type(feature: dict) -> pa.DataType:
               "int32": pa.int32(), "bool": pa.bool_(), "string": pa.string()}[dtype]
     if shape in ((), (1,)):
         return scalar
+    if shape == (0,):   # no values (an expert video's actions): Arrow has no 0-size fixed list
+        return pa.list_(scalar)
     if len(shape) == 1:
         return pa.list_(scalar, shape[0])
     raise ValueError(f"unsupported feature shape {shape} for dtype {dtype}")

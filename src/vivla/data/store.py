@@ -56,11 +56,19 @@ def decode_png(data: bytes) -> np.ndarray:
 
 
 def _vector_array(values: np.ndarray, dtype: pa.DataType) -> pa.Array:
-    """(T, D) values as a column: fixed-size lists, or scalars where D == 1 (as
-    ``schema.feature_arrow_type`` declares a feature of shape [1])."""
+    """(T, D) values as a column: fixed-size lists, scalars where D == 1 and empty lists where
+    D == 0 (as ``schema.feature_arrow_type`` declares those shapes)."""
     values = np.ascontiguousarray(values)
+    if values.shape[1] == 0:
+        return pa.array([[]] * len(values), type=pa.list_(dtype))
     flat = pa.array(values.reshape(-1), type=dtype)
     return flat if values.shape[1] == 1 else pa.FixedSizeListArray.from_arrays(flat, values.shape[1])
+
+
+def _flat_values(col: pa.Array) -> np.ndarray:
+    """The values of a vector column (lists or scalars) as one flat array."""
+    nested = pa.types.is_fixed_size_list(col.type) or pa.types.is_list(col.type)
+    return (col.flatten() if nested else col).to_numpy(zero_copy_only=False)
 
 
 def _image_array(frames: np.ndarray) -> pa.Array:
@@ -474,8 +482,7 @@ class EpisodeStore:
         """A (T, D) array of a vector feature (all frames, or the given indices)."""
         col = self._column(episode_index, key)
         dim = self.features[key]["shape"][0]
-        flat = col.flatten() if pa.types.is_fixed_size_list(col.type) else col
-        values = flat.to_numpy(zero_copy_only=False).reshape(len(col), dim)
+        values = _flat_values(col).reshape(len(col), dim)
         return values if frames is None else values[np.asarray(frames)]
 
     def read_frames(self, episode_index: int, key: str,
@@ -549,8 +556,7 @@ class EpisodeStore:
                         if values.null_count:
                             raise StoreError(f"{self._where(i, key)}: {values.null_count} "
                                              "missing values")
-                        arr = (values.flatten() if pa.types.is_fixed_size_list(values.type)
-                               else values).to_numpy(zero_copy_only=False)
+                        arr = _flat_values(values)
                         if not np.isfinite(arr).all():
                             raise StoreError(f"{self._where(i, key)}: non-finite values")
                     else:

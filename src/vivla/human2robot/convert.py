@@ -3,27 +3,20 @@ far each is from the truth when the demonstration is synthetic."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from vivla.config import Human2RobotParams
 from vivla.human2robot.contact import Segmentation, segment
 from vivla.human2robot.demo_format import DemoFormatError, HumanDemo
-from vivla.human2robot.execute import Execution, ExecutionParams, execute
-from vivla.human2robot.grasp import GraspResult, GraspSearch, optimise_grasp, rotation_angle
+from vivla.human2robot.execute import Execution, execute
+from vivla.human2robot.grasp import GraspResult, optimise_grasp, rotation_angle
 from vivla.human2robot.gripper_pose import GripperTrack, gripper_from_hand, transform_track
 from vivla.human2robot.retarget import RobotTrajectory, robot_trajectory
 from vivla.sim.env import LiberoEnv
 from vivla.sim.scripted.scene import gripper_geometry
-
-
-@dataclass(frozen=True)
-class ConversionParams:
-    hand_contact_m: float = 0.005   # eps of the hand-object contact markers (hand surface)
-    contact_smooth_frames: int = 5  # running median of the distances before the threshold
-    grasp: GraspSearch = field(default_factory=GraspSearch)
-    execution: ExecutionParams = field(default_factory=ExecutionParams)
 
 
 @dataclass
@@ -61,7 +54,7 @@ class Conversion:
         return out
 
 
-def convert(demo: HumanDemo, env: LiberoEnv, params: ConversionParams, rng: np.random.Generator,
+def convert(demo: HumanDemo, env: LiberoEnv, params: Human2RobotParams, rng: np.random.Generator,
             seed: int, settle_steps: int = 10) -> Conversion:
     """Hand -> gripper track -> phases -> optimised grasp -> trajectory -> the robot in the scene."""
     scene = demo.meta.scene
@@ -72,7 +65,7 @@ def convert(demo: HumanDemo, env: LiberoEnv, params: ConversionParams, rng: np.r
         raise ValueError(f"{demo.name}: recorded in {scene.suite} task {scene.task_index}, the "
                          f"environment is {env.spec.suite} task {env.spec.task_index}")
     track = transform_track(gripper_from_hand(demo.keypoints), demo.world_from_camera())
-    seg = segment(demo, params.hand_contact_m, params.contact_smooth_frames)
+    seg = segment(demo, params.contact_m, params.contact_smooth_frames)
     poses = demo.object_poses_world()
     gripper = gripper_geometry(type(env.robosuite_env.robots[0].gripper).__name__)
     name = demo.object_names[seg.grasped]

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vivla.config import TrajectoryExecutionParams
 from vivla.human2robot.retarget import RobotTrajectory
 from vivla.sim.env import LiberoEnv
 from vivla.sim.scripted.controller import servo_action
@@ -23,21 +24,6 @@ from vivla.sim.scripted.scene import GRIP_CLOSE, GRIP_OPEN, Scene, rot_error
 
 class ExecutionError(ValueError):
     """The scene lacks an object of the demonstration (names it and what the scene has)."""
-
-
-@dataclass(frozen=True)
-class ExecutionParams:
-    """How the robot follows a trajectory (``human2robot.execution`` params)."""
-
-    position_tolerance_m: float = 0.01
-    rotation_tolerance_rad: float = 0.15
-    max_steps_per_frame: int = 6      # a frame not reached by then is passed anyway
-    grasp_tolerance_m: float = 0.004  # how close to the grasp before the fingers close
-    grasp_settle_steps: int = 40      # at most this long to get there
-    close_steps: int = 12             # the fingers' closing time, holding still
-    open_steps: int = 8
-    final_steps: int = 20             # holding still after the last frame
-    speed: float = 1.0                # translation limit (1 = 5 cm/step)
 
 
 @dataclass
@@ -69,7 +55,7 @@ def place_objects(env: LiberoEnv, names: list[str], poses: np.ndarray) -> None:
 
 
 def execute(env: LiberoEnv, traj: RobotTrajectory, init_state_index: int, seed: int,
-            object_names: list[str], first_poses: np.ndarray, params: ExecutionParams,
+            object_names: list[str], first_poses: np.ndarray, params: TrajectoryExecutionParams,
             settle_steps: int = 10) -> Execution:
     """Run the trajectory from the demonstration's scene; record the robot's episode."""
     obs = env.reset(init_state_index=init_state_index, seed=seed, settle_steps=settle_steps,
@@ -122,3 +108,31 @@ def execute(env: LiberoEnv, traj: RobotTrajectory, init_state_index: int, seed: 
         states=np.asarray(states, np.float32).reshape(n, 8),
         actions=np.asarray(actions, np.float32).reshape(n, 7),
         success=env.check_success(), tracking_error_m=float(np.mean(errors)) if errors else 0.0)
+
+
+REPLAY_TOLERANCE = 1e-4   # max |state difference| between a replay and the execution
+
+
+def replay(env: LiberoEnv, execution: Execution, init_state_index: int, seed: int,
+           object_names: list[str], first_poses: np.ndarray, edit, settle_steps: int = 10,
+           where: str = "execution") -> dict[str, np.ndarray]:
+    """The execution's frames rendered again under ``edit`` (camera, lights, textures: no
+    physics), by replaying its actions from the same scene; a replay whose states drift
+    from the execution's is an error."""
+    def both(e: LiberoEnv) -> None:
+        place_objects(e, object_names, first_poses)
+        edit(e)
+
+    obs = env.reset(init_state_index=init_state_index, seed=seed, settle_steps=settle_steps,
+                    edit=both)
+    frames: dict[str, list[np.ndarray]] = {cam: [] for cam in obs["images"]}
+    drift = 0.0
+    for state, action in zip(execution.states, execution.actions, strict=True):
+        drift = max(drift, float(np.abs(obs["state"] - state).max()))
+        for cam, img in obs["images"].items():
+            frames[cam].append(img)
+        obs, _ = env.step(action)
+    if drift > REPLAY_TOLERANCE:
+        raise ExecutionError(f"{where}: the replay drifts from the execution by {drift:.2e} "
+                             f"(tolerance {REPLAY_TOLERANCE:g})")
+    return {cam: np.stack(f) for cam, f in frames.items()}

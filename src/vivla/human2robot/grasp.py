@@ -19,6 +19,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from vivla.config import GraspSearchParams
+
 if TYPE_CHECKING:
     from vivla.sim.scripted.scene import GripperGeometry
 
@@ -27,17 +29,6 @@ PALM_HEIGHT = 0.08   # m of the hand above its bottom that must be clear (the wr
 
 class GraspError(ValueError):
     """No feasible grasp near the hand's (names the demo, the candidates and why they failed)."""
-
-
-@dataclass(frozen=True)
-class GraspSearch:
-    """How candidates are drawn and weighed (``human2robot.grasp`` params)."""
-
-    candidates: int = 256
-    position_std_m: float = 0.01
-    rotation_std_deg: float = 15.0
-    min_region_points: int = 8          # object points between the jaws for (II)
-    closeness_weight: float = 0.5       # score = stability - weight * distance to the hand's grasp
 
 
 @dataclass(frozen=True)
@@ -62,7 +53,7 @@ def rotation_angle(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.arccos(np.clip((np.trace(a.T @ b) - 1) / 2, -1.0, 1.0)))
 
 
-def sample_candidates(pose: np.ndarray, search: GraspSearch, rng: np.random.Generator) -> np.ndarray:
+def sample_candidates(pose: np.ndarray, search: GraspSearchParams, rng: np.random.Generator) -> np.ndarray:
     """(N, 4, 4): the hand's grasp first, then N - 1 perturbations of it."""
     out = np.tile(np.asarray(pose, float), (search.candidates, 1, 1))
     for i in range(1, search.candidates):
@@ -105,7 +96,7 @@ def stability(local_cog: np.ndarray, extent: float) -> float:
 
 
 def optimise_grasp(hand_pose: np.ndarray, object_points: np.ndarray, object_pose: np.ndarray,
-                   gripper: GripperGeometry, search: GraspSearch, rng: np.random.Generator,
+                   gripper: GripperGeometry, search: GraspSearchParams, rng: np.random.Generator,
                    where: str = "demo") -> GraspResult:
     """The best feasible grasp near ``hand_pose`` (4, 4, world) on the object whose points
     (N, 3, object frame) are placed by ``object_pose`` (4, 4, world)."""

@@ -69,3 +69,18 @@ def transform_track(track: GripperTrack, pose: np.ndarray) -> GripperTrack:
     """The track expressed in another frame: ``pose`` (4, 4) maps its frame to the new one."""
     r, t = np.asarray(pose)[:3, :3], np.asarray(pose)[:3, 3]
     return GripperTrack(track.position @ r.T + t, r @ track.rotation, track.opening)
+
+
+def rotation_vectors(rotation: np.ndarray) -> np.ndarray:
+    """(T, 3) axis-angle vectors of (T, 3, 3) rotation matrices (the store's eef_ax..az)."""
+    r = np.asarray(rotation, dtype=np.float64)
+    angle = np.arccos(np.clip((np.trace(r, axis1=1, axis2=2) - 1) / 2, -1.0, 1.0))
+    axis = np.stack([r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0], r[:, 1, 0] - r[:, 0, 1]], 1)
+    norm = np.linalg.norm(axis, axis=1)
+    out = np.zeros((len(r), 3))
+    ok = norm > 1e-9
+    out[ok] = axis[ok] / norm[ok, None] * angle[ok, None]
+    # a half turn: the axis is the rotation's fixed direction, from the symmetric part
+    for i in np.flatnonzero(~ok & (angle > 1.0)):
+        out[i] = np.linalg.svd(r[i] - np.eye(3))[2][-1] * angle[i]
+    return out

@@ -16,10 +16,9 @@ its mirror image (``LiberoEnv`` flips both axes of robosuite's bottom-up render)
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
+from vivla.config import SyntheticHumanParams
 from vivla.human2robot.demo_format import HumanDemo, HumanDemoMeta
 from vivla.human2robot.hand import BONES, FINGER_RADIUS, WRIST, pinch_keypoints
 from vivla.sim.env import LiberoEnv
@@ -30,14 +29,6 @@ CAMERA = "agentview"
 FOREARM = (0.2, 0.025)     # length behind the wrist and radius (m)
 SKIN = (0.87, 0.68, 0.55, 1.0)
 ROBOT_BODY_PREFIXES = ("robot0_", "gripper0_", "mount0_")
-
-
-@dataclass(frozen=True)
-class SyntheticHand:
-    """How the synthetic hands vary (``human2robot.synthetic`` params)."""
-
-    size_range: tuple[float, float] = (0.9, 1.1)
-    keypoint_noise_m: float = 0.002
 
 
 def camera_matrices(env: LiberoEnv, camera: str = CAMERA) -> tuple[np.ndarray, np.ndarray]:
@@ -153,14 +144,14 @@ def goal_objects(env: LiberoEnv, scene: Scene) -> tuple[str, str | None]:
     return goal[0][1], owner if owner and scene.has_object(owner) else None
 
 
-def record_human_demo(env: LiberoEnv, init_state_index: int, seed: int, max_steps: int,
-                      rng: np.random.Generator, hand: SyntheticHand = SyntheticHand(),
-                      settle_steps: int = 10, post_success_steps: int = 30,
-                      points_per_object: int = 1024) -> tuple[HumanDemo, bool]:
+def record_human_demo(env: LiberoEnv, init_state_index: int, seed: int,
+                      params: SyntheticHumanParams, rng: np.random.Generator,
+                      settle_steps: int = 10) -> tuple[HumanDemo, bool]:
     """A synthetic human demonstration of the env's task from one init state, and whether the
     scripted demonstrator behind it succeeded (a failed one is no demonstration). After
     LIBERO's success (the object usually still held) the hand goes on to let go and retreat
-    for at most ``post_success_steps``; the goal must still hold at the end."""
+    for at most ``params.post_success_steps``; the goal must still hold at the end."""
+    max_steps, post_success_steps = params.max_steps, params.post_success_steps
     env.reset(init_state_index=init_state_index, seed=seed, settle_steps=settle_steps)
     demo = ScriptedDemonstrator(env, rng=np.random.default_rng(seed))
     demo.reset()
@@ -170,7 +161,7 @@ def record_human_demo(env: LiberoEnv, init_state_index: int, seed: int, max_step
         o for o in scene.object_names() if o not in (grasped, target))
     intrinsics, world_from_camera = camera_matrices(env)
     camera_from_world = np.linalg.inv(world_from_camera)
-    size = float(rng.uniform(*hand.size_range))
+    size = float(rng.uniform(*params.hand_size))
     renderer = HandRenderer(env)
     finger_geoms = {g for g in renderer.robot_geoms
                     if (scene.model.body(scene.model.geom_bodyid[g]).name).startswith("gripper0_")}
@@ -183,7 +174,7 @@ def record_human_demo(env: LiberoEnv, init_state_index: int, seed: int, max_step
                 break
             pos, rot = scene.eef_pos(), scene.eef_mat()
             aperture = float(np.abs(scene.finger_qpos()).sum()) + 2 * FINGER_RADIUS
-            kp = pinch_keypoints(pos, rot, aperture, rng, size=size, noise_m=hand.keypoint_noise_m)
+            kp = pinch_keypoints(pos, rot, aperture, rng, size=size, noise_m=params.keypoint_noise_m)
             frames.append(renderer.render(kp, rot[:, 2]))
             keypoints.append(kp @ camera_from_world[:3, :3].T + camera_from_world[:3, 3])
             poses.append([camera_from_world @ object_pose(scene, o) for o in names])
@@ -212,7 +203,7 @@ def record_human_demo(env: LiberoEnv, init_state_index: int, seed: int, max_step
                   "init_state_index": init_state_index},
         "truth": {"contact_start": start, "contact_end": end, "grasped_object": grasped,
                   "target_object": target}})
-    points = {o: object_points(scene, o, points_per_object, rng) for o in names}
+    points = {o: object_points(scene, o, params.points_per_object, rng) for o in names}
     truth = {"grip_position": np.asarray(grip_pos, np.float32),
              "grip_rotation": np.asarray(grip_rot, np.float32),
              "opening": np.asarray(opening, np.float32)}
