@@ -6,8 +6,8 @@ per-joint noise like an estimator's), and the human video is rendered from the s
 agentview camera with the robot hidden and the hand drawn as capsules along its bones, with a
 forearm. What an estimator would give is written in the demo format (keypoints and object
 poses in the camera frame, the objects' points); what it would not know is kept as truth: the
-contact frames from MuJoCo's own contacts between the fingers and the grasped object, the
-grasped and target objects, and the gripper track.
+contact frames from MuJoCo's own contacts between the gripper's fingers and the grasped
+object, the grasped and target objects, and the gripper track.
 
 The video is the camera's true pinhole image (``mujoco.Renderer``); LIBERO's stored frames are
 its mirror image (``LiberoEnv`` flips both axes of robosuite's bottom-up render), which the
@@ -48,15 +48,22 @@ def camera_matrices(env: LiberoEnv, camera: str = CAMERA) -> tuple[np.ndarray, n
 
 
 def object_points(scene: Scene, obj: str, n: int, rng: np.random.Generator) -> np.ndarray:
-    """(n, 3) points on an object's collision geoms, in its body frame: mesh vertices, and the
-    surfaces of the boxes MuJoCo bounds other geoms with."""
+    """(n, 3) points on an object's collision geoms, in its body frame: sampled uniformly over
+    mesh surfaces (a collision mesh has few vertices, centimetres apart), and on the surfaces of
+    the boxes MuJoCo bounds other geoms with."""
+    import mujoco
+    import open3d as o3d
+
     m, d = scene.model, scene.data
     pts = []
     for g in scene.collision_geoms(obj):
         mesh = m.geom_dataid[g]
-        if m.geom_type[g] == 7 and mesh >= 0:   # mjGEOM_MESH
-            a = m.mesh_vertadr[mesh]
-            local = m.mesh_vert[a:a + m.mesh_vertnum[mesh]]
+        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH and mesh >= 0:
+            v0, f0 = m.mesh_vertadr[mesh], m.mesh_faceadr[mesh]
+            surface = o3d.geometry.TriangleMesh(
+                o3d.utility.Vector3dVector(m.mesh_vert[v0:v0 + m.mesh_vertnum[mesh]].astype(np.float64)),
+                o3d.utility.Vector3iVector(m.mesh_face[f0:f0 + m.mesh_facenum[mesh]].astype(np.int32)))
+            local = np.asarray(surface.sample_points_uniformly(number_of_points=n).points)
         else:
             c, h = m.geom_aabb[g, :3], m.geom_aabb[g, 3:]
             local = rng.uniform(-1, 1, (200, 3))
@@ -163,8 +170,11 @@ def record_human_demo(env: LiberoEnv, init_state_index: int, seed: int,
     camera_from_world = np.linalg.inv(world_from_camera)
     size = float(rng.uniform(*params.hand_size))
     renderer = HandRenderer(env)
+    # the truth is a grasp contact: the fingers and their pads, not the palm (which touches
+    # a tall bottle's cap before the fingers close on it)
     finger_geoms = {g for g in renderer.robot_geoms
-                    if (scene.model.body(scene.model.geom_bodyid[g]).name).startswith("gripper0_")}
+                    if scene.model.body(scene.model.geom_bodyid[g]).name.startswith("gripper0_")
+                    and "finger" in (scene.model.geom(g).name or "")}
     grasped_geoms = set(scene.collision_geoms(grasped).tolist())
     keypoints, poses, frames, touching, grip_pos, grip_rot, opening = [], [], [], [], [], [], []
     success, succeeded_at = False, None
