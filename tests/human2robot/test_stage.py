@@ -92,6 +92,12 @@ def test_human2robot_stores_the_video_and_the_robot_episodes_and_resumes(demos_p
     assert (root / "reports/human2robot_grid.png").stat().st_size > 0
     assert not (root / "data/human2robot.partial").exists()
     assert json.loads((root / "metrics/human2robot.json").read_text())["successes"] == 1
+    # the pairs stage pairs the human video with the robot episodes (the same scene: the
+    # paper's Human2Robot pairs, which the LIBERO default excludes)
+    pairs = run_stage("pairs", str(root / "params.yaml"),
+                      ["pairs.stores=[data/human2robot/human, data/human2robot/robot]",
+                       "pairs.exclude_same_init=false"], root)
+    assert pairs["pairs_by_embodiment"]["human_to_Panda"] == 2   # both robot episodes
 
 
 def test_a_bad_demonstration_stops_the_stage_before_anything_runs(tmp_path):
