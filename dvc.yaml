@@ -68,8 +68,9 @@ stages:
     params:
       - sim
       - human2robot
-    outs:
-      - ${human2robot.output}
+    outs:   # the two stores, not their folder: their .partial siblings survive an interruption
+      - ${human2robot.output}/human
+      - ${human2robot.output}/robot
       - ${human2robot.report}
     plots:
       - ${human2robot.grid}
@@ -88,7 +89,8 @@ stages:
       - src/vivla/data
       - src/vivla/sim
       - ${demos.output}
-      - ${human2robot.output}
+      - ${human2robot.output}/human
+      - ${human2robot.output}/robot
     params:
       - split
       - pairs

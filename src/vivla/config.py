@@ -730,6 +730,20 @@ class SyntheticHumanParams(StrictModel):
     seed: int = 0
     output: str = "data/human_demos"
 
+    @field_validator("tasks", "init_states")
+    @classmethod
+    def _unique(cls, v: list[int]) -> list[int]:
+        if len(set(v)) != len(v):
+            raise ValueError(f"must not repeat, got {v}")
+        return v
+
+    @field_validator("hand_size")
+    @classmethod
+    def _range(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if not 0 < v[0] <= v[1]:
+            raise ValueError(f"must be [low, high] with 0 < low <= high, got {list(v)}")
+        return v
+
 
 class GraspSearchParams(StrictModel):
     """Grasp optimisation: candidates around the hand's grasp at contact start."""
@@ -785,6 +799,13 @@ class Human2RobotParams(StrictModel):
     report: str = "reports/human2robot.md"
     grid: str = Field(default="reports/human2robot_grid.png",
                       description="Human frame, robot frame and every augmentation, side by side.")
+
+    @field_validator("robots")
+    @classmethod
+    def _unique_robots(cls, v: list[str]) -> list[str]:
+        if len(set(v)) != len(v):
+            raise ValueError(f"each robot may appear once, got {v}")
+        return v
 
     @field_validator("contact_smooth_frames")
     @classmethod

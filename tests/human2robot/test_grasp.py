@@ -57,8 +57,9 @@ def test_a_feasible_hand_grasp_is_kept_when_nothing_is_better():
     res = optimise_grasp(_grip((0, 0, 0.02)), BOX, np.eye(4), PANDA, GraspSearchParams(candidates=64),
                          np.random.default_rng(1))
     assert res.hand_feasible
-    # a nearby candidate may win on stability, never by much distance
-    assert np.linalg.norm(res.pose[:3, 3] - (0, 0, 0.02)) < 0.02
+    # the hand's grasp is centred on the box: no candidate is more stable, and every other
+    # one is further away, so it is kept
+    np.testing.assert_allclose(res.pose, _grip((0, 0, 0.02)), atol=1e-12)
 
 
 def test_no_feasible_grasp_names_the_demo_and_the_reasons():

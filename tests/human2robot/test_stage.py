@@ -63,13 +63,29 @@ def test_human2robot_stores_the_video_and_the_robot_episodes_and_resumes(demos_p
     monkeypatch.setattr(EpisodeStoreWriter, "finalize", interrupted)
     with pytest.raises(KeyboardInterrupt):
         run_stage("human2robot", str(root / "params.yaml"), [], root)
-    monkeypatch.undo()
-    records = list((root / "data/human2robot.partial/records").glob("*.json"))
+    partial = root / "data/human2robot/robot.partial"
+    records = list((partial / "conversions").glob("*.json"))
     assert [r.name for r in records] == ["libero_object-t00-i10-Panda.json"]
-    monkeypatch.setattr("vivla.human2robot.convert.convert",
-                        lambda *a, **k: pytest.fail("converted again after the interruption"))
+    from vivla.human2robot import convert as convert_module
+
+    calls = []
+    real_convert = convert_module.convert
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return real_convert(*args, **kwargs)
+
+    monkeypatch.setattr(convert_module, "convert", counted)
+    with pytest.raises(KeyboardInterrupt):   # resumed: nothing converted again
+        run_stage("human2robot", str(root / "params.yaml"), [], root)
+    assert calls == []
+    # a recorded success whose episode is gone is converted again
+    (partial / "shards" / "libero_object-t00-i10-Panda-light_dim.parquet").unlink()
+    monkeypatch.undo()
+    monkeypatch.setattr(convert_module, "convert", counted)
     metrics = run_stage("human2robot", str(root / "params.yaml"), [], root)
     monkeypatch.undo()
+    assert calls == [1]
 
     assert metrics["success_rate"] == 1.0 and metrics["robots"]["Panda"]["successes"] == 1
     assert metrics["contact_within_3_frames"] == 1.0 and metrics["gripper_position_error_m"] < 0.005
@@ -90,7 +106,7 @@ def test_human2robot_stores_the_video_and_the_robot_episodes_and_resumes(demos_p
     assert export_lerobot(robot, tmp_path / "lerobot").exists()       # like any other store
     assert "| libero_object-t00-i10 | Panda | yes |" in (root / "reports/human2robot.md").read_text()
     assert (root / "reports/human2robot_grid.png").stat().st_size > 0
-    assert not (root / "data/human2robot.partial").exists()
+    assert not partial.exists()
     assert json.loads((root / "metrics/human2robot.json").read_text())["successes"] == 1
     # the pairs stage pairs the human video with the robot episodes (the same scene: the
     # paper's Human2Robot pairs, which the LIBERO default excludes)

@@ -45,7 +45,7 @@ class Conversion:
             out["contact_start_error"] = seg.contact_start - truth.contact_start
             out["contact_end_error"] = seg.contact_end - truth.contact_end
             out["grasped_object_correct"] = out["grasped_object"] == truth.grasped_object
-        if "grip_position" in demo.truth_arrays:
+        if {"grip_position", "grip_rotation"} <= set(demo.truth_arrays):
             pos, rot = demo.truth_arrays["grip_position"], demo.truth_arrays["grip_rotation"]
             out["gripper_position_error_m"] = float(np.linalg.norm(self.track.position - pos, axis=1).mean())
             out["gripper_rotation_error_deg"] = float(np.degrees(np.mean(

@@ -151,6 +151,7 @@ def read_geometry(path: Path, points: int = 2048) -> np.ndarray:
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
         mesh = o3d.io.read_triangle_mesh(str(path))   # warns on a point cloud: not a problem
         if len(mesh.triangles):
+            o3d.utility.random.seed(0)   # the same points in every process and on every read
             cloud = mesh.sample_points_uniformly(number_of_points=points)
         else:
             cloud = o3d.io.read_point_cloud(str(path))

@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import shutil
 import time
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -149,9 +150,7 @@ class ConversionJob:
     robot: str
     params: Human2RobotParams
     sim: Any           # SimParams
-    store: str         # the robot store
-    records: str       # folder of the conversion records
-    fingerprint: str
+    store: str         # the robot store (its partial folder was stamped by the stage)
     seed: int
 
 
@@ -171,29 +170,30 @@ def robot_episode(demo: HumanDemo, robot: str, frames: dict[str, np.ndarray], st
 
 def convert_demo(job: ConversionJob) -> dict[str, Any]:
     """Worker entry point: one demonstration executed by one robot, with its augmentations."""
-    from vivla.human2robot.contact import ContactError
     from vivla.human2robot.convert import convert
     from vivla.human2robot.execute import ExecutionError, replay
-    from vivla.human2robot.grasp import GraspError
     from vivla.sim.variations import SceneEdit
     from vivla.sim.workers import cached_env
 
     key = conversion_key(job.demo, job.robot)
-    rec_path = Path(job.records) / f"{key}.json"
-    if rec_path.exists():   # resumed
-        return json.loads(rec_path.read_text())
+    writer = EpisodeStoreWriter(job.store, fps=float(job.sim.control_freq))
+    rec_path = records_folder(writer) / f"{key}.json"
+    if rec_path.exists():   # resumed: a success counts only with its episodes in the store
+        rec = json.loads(rec_path.read_text())
+        if not rec.get("success") or all(writer.has(k) for k in rec["episode_keys"]):
+            return rec
     demo = read_human_demo(job.demo)
     scene = demo.meta.scene
-    spec = EnvSpec.from_params(job.sim, scene.suite, scene.task_index, job.robot)
-    env = cached_env(spec)
-    writer = EpisodeStoreWriter(job.store, fps=float(job.sim.control_freq),
-                                robot_type="+".join(job.params.robots), fingerprint=job.fingerprint)
     t0 = time.perf_counter()
-    rec: dict[str, Any] = {"key": key, "demo": Path(job.demo).name, "robot": job.robot}
+    rec: dict[str, Any] = {"key": key, "demo": Path(job.demo).name, "robot": job.robot,
+                           "episode_keys": []}
     try:
-        conv = convert(demo, env, job.params, np.random.default_rng([job.seed, len(key)]),
+        env = cached_env(EnvSpec.from_params(job.sim, scene.suite, scene.task_index, job.robot))
+        conv = convert(demo, env, job.params, np.random.default_rng([job.seed, zlib.crc32(key.encode())]),
                        job.seed, job.sim.settle_steps)
-    except (ContactError, GraspError, ExecutionError) as err:
+    except ValueError as err:
+        # ContactError, GraspError, ExecutionError, HandPoseError, UnsupportedTaskError: this
+        # demonstration fails, not the stage
         rec.update(success=False, error=f"{type(err).__name__}: {err}")
     else:
         rec.update(conv.report(demo))
@@ -201,22 +201,38 @@ def convert_demo(job: ConversionJob) -> dict[str, Any]:
         if ex.success:
             writer.add(robot_episode(demo, job.robot, ex.frames, ex.states, ex.actions, job.seed,
                                      "human2robot"), key)
+            rec["episode_keys"].append(key)
             poses = demo.object_poses_world()[0]
             for name, condition in sorted(job.params.augmentations.items()):
-                edit = SceneEdit(condition, "expert", job.seed)
-                frames = replay(env, ex, scene.init_state_index, job.seed, demo.object_names,
-                                poses, edit, job.sim.settle_steps, where=key)
+                try:
+                    frames = replay(env, ex, scene.init_state_index, job.seed, demo.object_names,
+                                    poses, SceneEdit(condition, "expert", job.seed),
+                                    job.sim.settle_steps, where=key)
+                except ExecutionError as err:   # this augmentation is missing, not the episode
+                    rec.setdefault("augmentation_errors", {})[name] = str(err)
+                    continue
+                aug_key = conversion_key(job.demo, job.robot, name)
                 writer.add(robot_episode(demo, job.robot, frames, ex.states, ex.actions,
-                                         job.seed, f"human2robot/{name}"),
-                           conversion_key(job.demo, job.robot, name))
+                                         job.seed, f"human2robot/{name}"), aug_key)
+                rec["episode_keys"].append(aug_key)
     rec["seconds"] = time.perf_counter() - t0
     write_json_atomic(rec_path, rec)
     return rec
 
 
+def records_folder(writer: EpisodeStoreWriter) -> Path:
+    """The conversion records live beside the robot store's shards, in its partial folder:
+    they are kept, and discarded, together."""
+    folder = writer.partial / "conversions"
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
 def human_episode(demo: HumanDemo) -> Episode:
     """The human video as an expert episode: LIBERO's image convention (the mirror image of the
-    camera's), the hand's gripper track as the state, no actions."""
+    camera's), no actions, and as the state the hand's gripper track: grasp point, axis-angle of
+    the grip-site frame (a robot episode's state has robosuite's eef body frame, turned about
+    the approach axis from it) and half the tip distance twice."""
     track = transform_track(gripper_from_hand(demo.keypoints), demo.world_from_camera())
     state = np.concatenate([track.position, rotation_vectors(track.rotation),
                             np.repeat(track.opening[:, None] / 2, 2, axis=1)], axis=1)
@@ -257,12 +273,15 @@ def run_human2robot(params: Params, root: Path, tracker=None) -> dict[str, Any]:
     out = root / h.output
     inputs = sources_hash(sorted(p for f in folders for p in f.rglob("*") if p.is_file()))
     fingerprint = params_hash({"human2robot": h.model_dump(mode="json"), "inputs": inputs,
+                               "demo_names": [f.name for f in folders],
                                "sim": params.sim.model_dump(mode="json"), "code": code_fingerprint()})
-    records_dir = _partial_folder(out, fingerprint) / "records"
-    records_dir.mkdir(exist_ok=True)
     robot_store = out / ROBOT_STORE
-    jobs = [ConversionJob(str(f), robot, h, params.sim, str(robot_store), str(records_dir),
-                          fingerprint, h.seed) for f in folders for robot in h.robots]
+    # stamped here, before the workers add to it (they pass no fingerprint)
+    robot_writer = EpisodeStoreWriter(robot_store, fps=float(params.sim.control_freq),
+                                      robot_type="+".join(h.robots), fingerprint=fingerprint)
+    records_dir = records_folder(robot_writer)
+    jobs = [ConversionJob(str(f), robot, h, params.sim, str(robot_store), h.seed)
+            for f in folders for robot in h.robots]
     t0 = time.perf_counter()
     records: list[dict[str, Any]] = []
     bar = tqdm(total=len(jobs), desc="human2robot (conversions)", unit="demo")
@@ -288,9 +307,7 @@ def run_human2robot(params: Params, root: Path, tracker=None) -> dict[str, Any]:
         if not human_writer.has(f.name):
             human_writer.add(human_episode(demo), f.name)
     human = human_writer.finalize()
-    robot = EpisodeStoreWriter(robot_store, fps=float(params.sim.control_freq),
-                               fingerprint=fingerprint).finalize()
-    shutil.rmtree(records_dir.parent)
+    robot = robot_writer.finalize()   # the records go with its partial folder
     metrics = summarize(records, time.perf_counter() - t0)
     metrics["episodes"] = {HUMAN_STORE: len(human), ROBOT_STORE: len(robot)}
     report = write_text_atomic(root / h.report, conversion_report(metrics, records))

@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from vivla.config import SyntheticHumanParams
+from vivla.human2robot.contact import contact_intervals
 from vivla.human2robot.demo_format import HumanDemo, HumanDemoMeta
 from vivla.human2robot.hand import BONES, FINGER_RADIUS, WRIST, pinch_keypoints
 from vivla.sim.env import LiberoEnv
@@ -63,6 +64,7 @@ def object_points(scene: Scene, obj: str, n: int, rng: np.random.Generator) -> n
             surface = o3d.geometry.TriangleMesh(
                 o3d.utility.Vector3dVector(m.mesh_vert[v0:v0 + m.mesh_vertnum[mesh]].astype(np.float64)),
                 o3d.utility.Vector3iVector(m.mesh_face[f0:f0 + m.mesh_facenum[mesh]].astype(np.int32)))
+            o3d.utility.random.seed(int(rng.integers(2**31)))   # the demo's seed decides
             local = np.asarray(surface.sample_points_uniformly(number_of_points=n).points)
         else:
             c, h = m.geom_aabb[g, :3], m.geom_aabb[g, 3:]
@@ -127,19 +129,6 @@ class HandRenderer:
         self.renderer.close()
 
 
-def _contact_frames(in_contact: np.ndarray) -> tuple[int, int]:
-    """First and last frame of the longest run of True."""
-    best, start = (0, -1), None
-    for t, c in enumerate([*in_contact, False]):
-        if c and start is None:
-            start = t
-        elif not c and start is not None:
-            if t - 1 - start > best[1] - best[0]:
-                best = (start, t - 1)
-            start = None
-    return best
-
-
 def goal_objects(env: LiberoEnv, scene: Scene) -> tuple[str, str | None]:
     """(grasped object, target object) of a single pick-and-place goal (``in`` / ``on``)."""
     goal = env.robosuite_env.parsed_problem["goal_state"]
@@ -202,7 +191,12 @@ def record_human_demo(env: LiberoEnv, init_state_index: int, seed: int,
                 break
     finally:
         renderer.close()
-    start, end = _contact_frames(np.asarray(touching))
+    # the longest run of finger contact (a 0/1 series under the threshold 0.5)
+    runs = contact_intervals(1.0 - np.asarray(touching, float), 0.5)
+    if not runs and success:
+        raise ValueError(f"{env.spec.suite} task {env.spec.task_index}, init state "
+                         f"{init_state_index}: the fingers never touched {grasped!r}")
+    start, end = max(runs or [(0, 0)], key=lambda r: r[1] - r[0])   # a failed run: no truth
     meta = HumanDemoMeta.model_validate({
         "format": "vivla-human-demo/1", "instruction": env.task.language, "hand": "right",
         "fps": float(env.spec.control_freq),
