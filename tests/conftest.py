@@ -1,4 +1,4 @@
-"""Fixtures shared by the flow tests."""
+"""Fixtures and jobs shared by the tests (flows, workers, Ray)."""
 
 import pytest
 
@@ -25,6 +25,21 @@ def write_pid(folder) -> None:
     tmp = Path(folder, "pid.tmp")
     tmp.write_text(str(os.getpid()))
     os.replace(tmp, Path(folder, "pid"))
+
+
+def killed_once_job(args):
+    """A job for ``kill_on_signal``: job 1 tells its pid and waits to be killed, the first
+    time it runs; every job counts its runs in ``runs-<x>``. Returns ``10 * x``."""
+    import time
+    from pathlib import Path
+
+    folder, x = args
+    runs = Path(folder, f"runs-{x}")
+    runs.write_text(runs.read_text() + "x" if runs.exists() else "x")
+    if x == 1 and len(runs.read_text()) == 1:
+        write_pid(folder)
+        time.sleep(120)
+    return x * 10
 
 
 @pytest.fixture

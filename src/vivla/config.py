@@ -29,6 +29,7 @@ Camera = Literal["agentview", "robot0_eye_in_hand"]
 PosInt = Annotated[int, Field(ge=1)]
 NonNegInt = Annotated[int, Field(ge=0)]
 NonNegFloat = Annotated[float, Field(ge=0.0)]
+PosFloat = Annotated[float, Field(gt=0.0)]
 
 DEFAULT_PARAMS_FILE = "params.yaml"
 
@@ -119,6 +120,10 @@ class DemosParams(StrictModel):
     post_success_steps: Annotated[int, Field(ge=0)] = Field(
         default=30, description="Steps recorded after LIBERO's first success (release, retreat); "
         "the goal must still hold at the end.")
+    attempt_timeout_s: PosFloat | None = Field(
+        default=1800.0, description="An attempt still running after this many seconds is "
+        "stopped and recorded as failed with that reason (a hung planner or simulator); null: "
+        "no limit. Attempts here take up to about 3 minutes.")
     workers: PosInt = Field(default=2, description="Worker processes (one simulator each).")
     seed: int = Field(default=0, description="Seed of the demonstrator's noise.")
     noise: DemoNoiseParams = DemoNoiseParams()
@@ -704,9 +709,14 @@ class ClusterParams(StrictModel):
         default=None, description="CPUs of a local Ray started for the run (null: all).")
     policy_gpus: Annotated[float, Field(ge=0.0)] = Field(
         default=0.0, description="GPUs the evaluation's policy service asks Ray for (0: CPU).")
+    policy_threads: PosInt | None = Field(
+        default=None, description="Torch threads of the policy service (null: its node's cores, "
+        "as a local run's policy has; Ray would give an actor that reserves no CPU one).")
     lost_worker_retries: Annotated[int, Field(ge=0)] = Field(
-        default=1, description="A job (a trial, a task of demos) whose worker died reruns this "
-        "many times before it counts as an error; a hung one is killed and not rerun.")
+        default=1, description="A job (a trial, a task of demos, a conversion) whose worker "
+        "process died reruns this many times before it counts as an error, on both backends; "
+        "a hung one is stopped by its stage's timeout (eval.worker_timeout_s, "
+        "demos.attempt_timeout_s) and recorded, not rerun.")
 
 
 class SyntheticHumanParams(StrictModel):

@@ -53,6 +53,16 @@ def test_trials_on_ray_are_the_trials_of_local_workers(local_ray):
     assert served["mean_batch"] * served["calls"] == pytest.approx(stats.batched_slots)
 
 
+def test_the_policy_service_runs_on_the_threads_it_is_given(local_ray):
+    """Ray gives an actor that reserves no CPU one thread (OMP_NUM_THREADS=1)."""
+    import os
+
+    for threads, want in ((None, os.cpu_count()), (1, 1)):
+        policy = serve_policy(EvalPolicyParams(kind="random"), Path("."), seed=3, threads=threads)
+        assert local_ray.get(policy.actor.describe.remote())["threads"] == want
+        local_ray.kill(policy.actor)
+
+
 class KilledOnce:
     """In-worker policy whose simulator (trial seed 7, the first time) tells its pid and
     waits to be killed."""

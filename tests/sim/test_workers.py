@@ -8,8 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.conftest import killed_once_job
+from vivla.config import ClusterParams
 from vivla.sim.env import EnvSpec
-from vivla.sim.workers import cached_env, run_jobs
+from vivla.sim.workers import JobTimeout, LostWorkerError, cached_env, run_jobs, time_limit
 
 
 def _square(x):
@@ -36,6 +38,52 @@ def test_one_worker_runs_in_process():
 def test_a_failing_job_stops_the_run():
     with pytest.raises(RuntimeError, match="job 2 broke"):
         list(run_jobs(_fail, range(4), workers=2))
+
+
+def test_a_killed_worker_reruns_its_job_and_each_result_comes_once(tmp_path, kill_on_signal):
+    jobs = [(str(tmp_path), x) for x in range(3)]
+    results = list(run_jobs(killed_once_job, jobs, workers=2))
+    assert kill_on_signal, "the worker never told its pid"
+    assert sorted(r for _, r in results) == [0, 10, 20]   # every job once
+    assert (tmp_path / "runs-1").read_text() == "xx"      # the killed one ran again
+    assert (tmp_path / "runs-2").read_text() == "x"       # started after the loss: ran once
+
+
+def test_a_worker_that_dies_past_its_retries_stops_the_run_naming_its_job(tmp_path, kill_on_signal):
+    jobs = [(str(tmp_path), x) for x in range(2)]
+    with pytest.raises(LostWorkerError, match=r"job \(.*, 1\): its worker process died 1 times"):
+        list(run_jobs(killed_once_job, jobs, workers=2, cluster=ClusterParams(lost_worker_retries=0)))
+
+
+def test_time_limit_stops_a_block_that_runs_past_it_and_leaves_no_alarm():
+    t0 = time.perf_counter()
+    with pytest.raises(JobTimeout, match="the nap timed out after 0.2 s"):
+        with time_limit(0.2, "the nap"):
+            time.sleep(10)
+    assert time.perf_counter() - t0 < 5
+    with time_limit(0.5, "a short step"):
+        pass
+    time.sleep(0.7)   # the finished block's alarm was cancelled: nothing fires here
+    with time_limit(None, "no limit"):
+        time.sleep(0.01)
+
+
+def test_time_limit_refuses_a_thread_it_cannot_interrupt():
+    import threading
+
+    errors = []
+
+    def limited():
+        try:
+            with time_limit(1.0, "a thread's step"):
+                pass
+        except RuntimeError as err:
+            errors.append(str(err))
+
+    thread = threading.Thread(target=limited)
+    thread.start()
+    thread.join()
+    assert errors and "needs the main thread" in errors[0]
 
 
 def _sleep_and_tell(folder):

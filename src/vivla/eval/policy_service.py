@@ -11,6 +11,7 @@ reads the live simulator) is not served: it runs inside each simulator actor.
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -25,14 +26,22 @@ from vivla.policy.interface import BatchPolicy
 class PolicyServer:
     """The Ray actor's class: one policy, its calls timed."""
 
-    def __init__(self, p: EvalPolicyParams, root: str, seed: int):
+    def __init__(self, p: EvalPolicyParams, root: str, seed: int, threads: int | None = None):
+        import torch
+
+        # Ray sets OMP_NUM_THREADS=1 in an actor that reserves no CPU: a CPU policy would run
+        # on one core while the simulators wait for it.
+        torch.set_num_threads(threads or os.cpu_count() or 1)
         self.policy = make_policy(p, Path(root), seed)
         self.batch_sizes: list[int] = []
         self.act_seconds: list[float] = []
 
     def describe(self) -> dict[str, Any]:
+        import torch
+
         return {"batch": isinstance(self.policy, BatchPolicy),
-                "cameras": list(getattr(self.policy, "cameras", ()))}
+                "cameras": list(getattr(self.policy, "cameras", ())),
+                "threads": torch.get_num_threads()}
 
     def in_worker_policy(self) -> Any:
         return self.policy
@@ -81,7 +90,8 @@ class RemotePolicy:
         return self._ray.get(self.actor.stats.remote())
 
 
-def serve_policy(p: EvalPolicyParams, root: Path, seed: int, gpus: float = 0.0):
+def serve_policy(p: EvalPolicyParams, root: Path, seed: int, gpus: float = 0.0,
+                 threads: int | None = None):
     """The policy of ``eval.policy`` built in a Ray actor: a ``RemotePolicy``, or for an
     in-worker policy the policy itself (the caller holds a ``ray_session``)."""
     import ray
@@ -91,7 +101,7 @@ def serve_policy(p: EvalPolicyParams, root: Path, seed: int, gpus: float = 0.0):
     if gpus > have:  # the actor would wait for them forever
         raise PolicyLoadError(f"cluster.policy_gpus {gpus:g}: the Ray cluster has {have:g} GPU(s)")
     # No CPU reserved: the runner calls the policy only while no simulator steps.
-    actor = ray.remote(num_cpus=0, num_gpus=gpus)(PolicyServer).remote(p, str(root), seed)
+    actor = ray.remote(num_cpus=0, num_gpus=gpus)(PolicyServer).remote(p, str(root), seed, threads)
     try:
         info = ray.get(actor.describe.remote())
     except RayActorError as err:  # make_policy raised in the actor: its message is in err

@@ -217,7 +217,8 @@ def run_eval_libero(params: Params, root: Path, tracker=None,
         with ray_session(cluster) if cluster.backend == "ray" else nullcontext():
             # a model is served from one actor; the random and scripted checks need none
             if cluster.backend == "ray" and policy_factory is None and ev.policy.kind == "vivla":
-                policy = serve_policy(ev.policy, root, ev.seed, cluster.policy_gpus)
+                policy = serve_policy(ev.policy, root, ev.seed, cluster.policy_gpus,
+                                      cluster.policy_threads)
             else:
                 policy = (policy_factory or make_policy)(ev.policy, root, ev.seed)
             missing = [c for c in getattr(policy, "cameras", ()) if c not in sim.cameras]

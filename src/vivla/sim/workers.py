@@ -5,7 +5,9 @@ simulator keeps one core busy, so parallelism is processes. Workers are started
 with ``spawn`` (a forked EGL context is unusable) and each keeps the
 environments it built, keyed by ``EnvSpec``, across the jobs it receives.
 A worker exits when the stage's process dies: an orphan would go on with its
-job (a whole task of demos, minutes) beside the resumed stage.
+job (a whole task of demos, minutes) beside the resumed stage. A worker that dies
+(a segfault, the OOM killer) takes its pool down; the jobs it was running rerun
+in a new pool (``cluster.lost_worker_retries``), as they do on Ray.
 """
 
 from __future__ import annotations
@@ -15,8 +17,11 @@ import multiprocessing as mp
 import os
 import signal
 import sys
+import threading
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
 from typing import Any, TypeVar
 
 from vivla.cluster import run_jobs_on_ray
@@ -52,15 +57,49 @@ def exit_with_parent(parent_pid: int) -> None:
         os._exit(1)
 
 
+class LostWorkerError(RuntimeError):
+    """A job's worker died more often than ``cluster.lost_worker_retries`` allows."""
+
+
+class JobTimeout(TimeoutError):
+    """A step of a job ran past its time limit (``time_limit``)."""
+
+
+@contextmanager
+def time_limit(seconds: float | None, what: str) -> Iterator[None]:
+    """Raise ``JobTimeout`` in this process's main thread if the block runs past ``seconds``
+    (None: no limit). A simulator returns to Python at every step, so a hung planner or a
+    slowed-down simulation is stopped; a deadlock inside one C call is not."""
+    if seconds is None:
+        yield
+        return
+    if threading.current_thread() is not threading.main_thread():
+        raise RuntimeError(f"time_limit({what!r}) needs the main thread (it uses SIGALRM)")
+
+    def expire(signum, frame):
+        raise JobTimeout(f"{what} timed out after {seconds:g} s")
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
 def run_jobs(fn: Callable[[J], R], jobs: Iterable[J], workers: int,
              cluster: ClusterParams | None = None) -> Iterator[tuple[J, R]]:
     """Yield ``(job, fn(job))`` as jobs finish; ``workers == 1`` runs in this process, and
     ``cluster.backend == "ray"`` on Ray (``vivla.cluster``).
 
     An exception in a job propagates (after the other running jobs are
-    cancelled), so a failing stage stops instead of silently losing work.
+    cancelled), so a failing stage stops instead of silently losing work. A job
+    whose worker process died reruns ``cluster.lost_worker_retries`` times, then
+    raises ``LostWorkerError``; the job's own resume records decide what it redoes.
     """
-    if cluster is not None and cluster.backend == "ray":
+    cluster = cluster if cluster is not None else ClusterParams()
+    if cluster.backend == "ray":
         yield from run_jobs_on_ray(fn, jobs, workers, cluster)
         return
     jobs = list(jobs)
@@ -71,16 +110,44 @@ def run_jobs(fn: Callable[[J], R], jobs: Iterable[J], workers: int,
         finally:
             close_cached_envs()
         return
+    yield from _run_in_pools(fn, jobs, min(workers, max(len(jobs), 1)),
+                             cluster.lost_worker_retries)
+
+
+def _run_in_pools(fn: Callable[[J], R], jobs: list[J], workers: int,
+                  retries: int) -> Iterator[tuple[J, R]]:
+    """At most ``workers`` jobs at once (so every submitted job is running: when a worker
+    dies the pool is broken and each of them was lost), in a new pool after each loss."""
     ctx = mp.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(workers, max(len(jobs), 1)), mp_context=ctx,
-                             initializer=exit_with_parent, initargs=(os.getpid(),)) as pool:
-        pending: dict[Any, J] = {pool.submit(fn, job): job for job in jobs}
-        try:
-            while pending:
-                done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    job = pending.pop(fut)
-                    yield job, fut.result()
-        finally:
-            for fut in pending:
-                fut.cancel()
+    todo = list(range(len(jobs)))
+    losses = [0] * len(jobs)
+    while todo:
+        lost: list[int] = []
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                                 initializer=exit_with_parent, initargs=(os.getpid(),)) as pool:
+            running: dict[Any, int] = {}
+            try:
+                while todo or running:
+                    while todo and len(running) < workers and not lost:
+                        i = todo.pop(0)
+                        running[pool.submit(fn, jobs[i])] = i
+                    if not running:
+                        break
+                    done, _ = wait(running, return_when=FIRST_COMPLETED)
+                    for fut in done:
+                        i = running.pop(fut)
+                        try:
+                            result = fut.result()
+                        except BrokenProcessPool:
+                            lost.append(i)
+                            continue
+                        yield jobs[i], result
+            finally:
+                for fut in running:
+                    fut.cancel()
+        for i in lost:
+            losses[i] += 1
+            if losses[i] > retries:
+                raise LostWorkerError(f"job {jobs[i]!r}: its worker process died {losses[i]} "
+                                      f"times (cluster.lost_worker_retries: {retries})")
+        todo = sorted(lost) + todo

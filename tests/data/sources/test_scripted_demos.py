@@ -146,6 +146,45 @@ def test_a_simulator_error_fails_one_attempt_not_the_stage(tmp_path, monkeypatch
     assert failed["error"] == "RuntimeError: mujoco: simulation unstable"
 
 
+def test_a_hung_attempt_is_stopped_and_recorded_with_its_reason_and_the_next_one_runs(
+        tmp_path, monkeypatch):
+    import time
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from vivla.config import load_params
+    from vivla.sim import env, scripted
+
+    calls = []
+
+    def hangs_once(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 1:
+            time.sleep(600)   # a planner that never returns
+        return SimpleNamespace(success=False, steps=3, seconds=0.1, perturbed=np.zeros(3))
+
+    class NoSimulator:
+        def __init__(self, spec):
+            self.spec = spec
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(scripted, "run_demo", hangs_once)
+    monkeypatch.setattr(scripted, "ScriptedDemonstrator", lambda *args: None)
+    monkeypatch.setattr(env, "LiberoEnv", NoSimulator)
+    params = load_params(_params_file(tmp_path, max_attempts_per_task=2, attempt_timeout_s=0.5))
+    job, = scripted_demos.demo_jobs(params, tmp_path)
+    t0 = time.perf_counter()
+    hung, failed = scripted_demos.record_task(job)
+    assert time.perf_counter() - t0 < 60
+    assert hung.error == "JobTimeout: attempt Panda-libero_object-t00-a000 timed out after 0.5 s"
+    assert not hung.success and failed.error == "" and failed.steps == 3
+    on_disk = json.loads((tmp_path / "data/demos.partial/attempts" / f"{hung.key}.json").read_text())
+    assert on_disk["error"] == hung.error   # recorded: a resumed run does not retry it
+
+
 @pytest.mark.sim
 def test_an_unsupported_plan_fails_each_attempt_with_the_reason(tmp_path, monkeypatch):
     from vivla.sim.scripted import UnsupportedTaskError

@@ -50,6 +50,7 @@ class TaskJob:
     post_success_steps: int
     store: str
     fps: float
+    attempt_timeout_s: float | None = None
 
 
 @dataclass
@@ -82,6 +83,7 @@ def record_task(job: TaskJob) -> list[AttemptRecord]:
     """Worker entry point: attempts for one task until enough successes."""
     from vivla.sim.env import LiberoEnv
     from vivla.sim.scripted import ScriptedDemonstrator, UnsupportedTaskError, run_demo
+    from vivla.sim.workers import time_limit
 
     writer = EpisodeStoreWriter(job.store, fps=job.fps, robot_type=job.spec.robot)
     records_dir = writer.partial / "attempts"
@@ -107,9 +109,10 @@ def record_task(job: TaskJob) -> list[AttemptRecord]:
         noise = attempt_noise(job.noise, job.role, k)
         demo = ScriptedDemonstrator(env, noise, np.random.default_rng(seed))
         try:
-            result = run_demo(env, demo, init_state_index=init_index, seed=seed,
-                              max_steps=job.max_steps, settle_steps=job.settle_steps,
-                              post_success_steps=job.post_success_steps)
+            with time_limit(job.attempt_timeout_s, f"attempt {key}"):
+                result = run_demo(env, demo, init_state_index=init_index, seed=seed,
+                                  max_steps=job.max_steps, settle_steps=job.settle_steps,
+                                  post_success_steps=job.post_success_steps)
         except UnsupportedTaskError as err:
             # Planning failed before the first step: cheap, and it can depend on the initial
             # state (e.g. which side of a moka pot is free), so the next attempt still runs.
@@ -118,7 +121,7 @@ def record_task(job: TaskJob) -> list[AttemptRecord]:
             write_json_atomic(rec_path, asdict(rec))
             records.append(rec)
             continue
-        except Exception as err:  # a simulator error fails this attempt, not the stage
+        except Exception as err:  # a simulator error or a timeout fails this attempt only
             rec = AttemptRecord(key, job.spec.robot, suite, task, k, init_index, seed, False, 0,
                                 0.0, error=f"{type(err).__name__}: {err}")
             write_json_atomic(rec_path, asdict(rec))
@@ -158,7 +161,8 @@ def demo_jobs(params: Params, root: Path) -> list[TaskJob]:
                 max_steps=d.max_steps_for(suite), settle_steps=params.sim.settle_steps,
                 seed=d.seed, noise=d.noise,
                 post_success_steps=d.post_success_steps,
-                store=str(root / d.output), fps=float(params.sim.control_freq))
+                store=str(root / d.output), fps=float(params.sim.control_freq),
+                attempt_timeout_s=d.attempt_timeout_s)
         for r in d.robots for suite in d.suites for t in tasks
     ]
     # Longest first (libero_10 chains several skills) so no worker idles at the end.
