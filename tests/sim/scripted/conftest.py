@@ -23,3 +23,13 @@ def goal_env():
     e = LiberoEnv(EnvSpec("libero_goal", 0, image_size=64))
     yield e
     e.close()
+
+
+@pytest.fixture(scope="session")
+def spatial_env():
+    """libero_spatial task 1 (the black bowl next to the ramekin, on the robot's left)."""
+    from vivla.sim.env import EnvSpec, LiberoEnv
+
+    e = LiberoEnv(EnvSpec("libero_spatial", 1, image_size=64))
+    yield e
+    e.close()

@@ -14,6 +14,8 @@ from vivla.sim.env import LiberoEnv
 POS_SCALE = 0.05
 ROT_SCALE = 0.5
 GRIP_OPEN, GRIP_CLOSE = -1.0, 1.0
+# Keep the wrist's last joint this far (rad) from its limit (the Panda's joint 7: +-2.9 rad).
+WRIST_MARGIN = 0.35
 
 
 class UnsupportedTaskError(ValueError):
@@ -110,6 +112,8 @@ class Scene:
         # All finger joints (Robotiq: 6, of which 2 actuated, the rest coupled by tendons).
         self._finger_qpos = [self.model.jnt_qposadr[self.model.joint(j).id]
                              for j in gripper.joints]
+        arm = self.rs.robots[0].robot_joints
+        self._base_joint, self._wrist_joint = self.model.joint(arm[0]).id, self.model.joint(arm[-1]).id
         self._geoms: dict[str, np.ndarray] = {}
 
     # -- robot ------------------------------------------------------------------------
@@ -121,6 +125,37 @@ class Scene:
 
     def finger_qpos(self) -> np.ndarray:
         return self.data.qpos[self._finger_qpos].copy()
+
+    def wrist_margin(self, close_yaw: float, at: np.ndarray) -> float:
+        """Predicted distance (rad) of the arm's last joint, the hand's turn about its approach
+        axis, to its nearer limit once the hand points down at ``at`` closing along
+        ``close_yaw``. The joint turns by the yaw change less what the base joint's swing
+        toward ``at`` already turns the hand."""
+        m, d = self.model, self.data
+        j = self._wrist_joint
+        axis_z = d.xaxis[j][2]
+        if not m.jnt_limited[j] or abs(axis_z) < 0.5:   # unlimited, or the hand is not vertical
+            return math.inf
+        closing = self.eef_mat()[:, 0]
+        turn = wrap_turn(close_yaw - math.atan2(closing[1], closing[0]))
+        pivot = d.xanchor[self._base_joint][:2]
+        to_eef, to_at = self.eef_pos()[:2] - pivot, np.asarray(at)[:2] - pivot
+        swing = wrap_turn(math.atan2(to_at[1], to_at[0]) - math.atan2(to_eef[1], to_eef[0]))
+        q = d.qpos[m.jnt_qposadr[j]] + (turn - swing) / axis_z
+        lo, hi = m.jnt_range[j]
+        return float(min(q - lo, hi - q))
+
+    def reachable_close_yaw(self, close_yaw: float, points: list[np.ndarray]) -> float:
+        """``close_yaw``, or the same parallel-jaw grasp half a turn round if ``close_yaw``
+        would bring the wrist joint within ``WRIST_MARGIN`` of its limit at any of ``points``
+        (where the hand goes with that grip): at its limit the OSC can neither turn the hand
+        nor track the position."""
+        def margin(yaw: float) -> float:
+            return min(self.wrist_margin(yaw, p) for p in points)
+
+        if margin(close_yaw) >= WRIST_MARGIN:
+            return close_yaw
+        return max((close_yaw, close_yaw + math.pi), key=margin)
 
     # -- objects ------------------------------------------------------------------------
     def object_names(self) -> list[str]:
@@ -216,6 +251,11 @@ def down_mat(close_yaw: float) -> np.ndarray:
     """
     c, s = math.cos(close_yaw), math.sin(close_yaw)
     return np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
+
+
+def wrap_turn(a: float) -> float:
+    """Angle into [-pi, pi)."""
+    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def rot_error(target: np.ndarray, current: np.ndarray) -> np.ndarray:

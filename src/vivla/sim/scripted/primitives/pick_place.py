@@ -62,7 +62,6 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
         if grasp.clearance < CLEAR_OK:
             ctx.failures.append(f"grasp of {obj} has only {grasp.clearance:.3f} m clearance")
         yaw, width = grasp.yaw, grasp.width
-        rot = down_mat(yaw)
         close_axis = np.array([math.cos(yaw), math.sin(yaw), 0.0])
         along = np.array([-close_axis[1], close_axis[0], 0.0])
         # Horizontal grasp offset; along the closing axis it must not land a finger on the object.
@@ -78,6 +77,10 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
             bottom = scene.world_box(obj).lo[2]
             return np.array([c[0], c[1], bottom + z_rel]) + o_close * close_axis + o_along * along
 
+        # The hand's turn: the grasp's yaw or half a turn round, whichever the wrist reaches at
+        # the grasp and at the release (the closing axis above stays the grasp's).
+        rot_yaw = scene.reachable_close_yaw(yaw, [grasp_point(), place(0.0)])
+        rot = down_mat(rot_yaw)
         pre_off = p.approach_offset() + np.array([0, 0, 0.06 + 0.01 * attempt])
         pre_off[2] = max(pre_off[2], 0.04)
         # Settle above the object so the descent starts without lateral drift.
@@ -125,7 +128,7 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
         long_side = object_widths(scene, obj)[0][1]
         turn = wrap_half_turn(align - math.atan2(long_side[1], long_side[0]))
         if abs(turn) > 0.1:
-            rot = down_mat(yaw + turn)
+            rot = down_mat(rot_yaw + turn)
             top = np.array([up[0], up[1], carry_z])
             yield Phase("turn", lambda: (top, rot), GRIP_CLOSE, tol=0.02, max_steps=40)
     # ``place`` says where the object's origin goes (what LIBERO checks); the grip holds it
