@@ -145,6 +145,17 @@ class Scene:
         lo, hi = m.jnt_range[j]
         return float(min(q - lo, hi - q))
 
+    def leaning_away(self, rot: np.ndarray, at: np.ndarray, angle: float) -> np.ndarray:
+        """``rot`` turned so that its approach axis leans ``angle`` (rad) away from the robot's
+        base at ``at``: the wrist stays nearer the base, and the hand reaches farther at
+        table height."""
+        away = np.asarray(at)[:2] - self.data.xanchor[self._base_joint][:2]
+        axis = np.cross([*(away / np.linalg.norm(away)), 0.0], UP)
+        q, m = np.empty(4), np.empty(9)
+        mujoco.mju_axisAngle2Quat(q, axis, angle)
+        mujoco.mju_quat2Mat(m, q)
+        return m.reshape(3, 3) @ rot
+
     def reachable_close_yaw(self, close_yaw: float, points: list[np.ndarray]) -> float:
         """``close_yaw``, or the same parallel-jaw grasp half a turn round if ``close_yaw``
         would bring the wrist joint within ``WRIST_MARGIN`` of its limit at any of ``points``

@@ -10,7 +10,6 @@ import numpy as np
 from vivla.sim.scripted.geometry import (
     CLEAR_OK,
     footprint,
-    geom_box,
     object_widths,
     wrap_half_turn,
 )
@@ -244,13 +243,3 @@ def staging_place(scene: Scene, obj: str, keep_clear: Box):
 
 def _min_dist(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1)).min())
-
-
-def _floor_top(scene: Scene, obj: str) -> float:
-    """Top of the geom under the object's middle (a plate's floor), else its bottom."""
-    ids = scene.collision_geoms(obj)
-    c = scene.body_pose(obj)[0][:2]
-    bottom = scene.world_box(obj).lo[2]
-    tops = [hi[2] for lo, hi in (geom_box(scene, g) for g in ids)
-            if np.all(lo[:2] <= c) and np.all(hi[:2] >= c) and hi[2] < bottom + 0.012]
-    return max(tops, default=bottom)

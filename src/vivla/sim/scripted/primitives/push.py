@@ -11,14 +11,20 @@ from vivla.sim.scripted.geometry import footprint, hand_clearance, object_widths
 from vivla.sim.scripted.phases import Phase, PlanContext
 from vivla.sim.scripted.scene import GRIP_CLOSE, UP, Scene, down_mat
 
+# The pushing hand leans this far (rad) away from the robot: pointing straight down behind a
+# plate at the table's far side, the Panda's arm stretched to its elbow limit and never moved it.
+PUSH_LEAN = math.radians(30)
+
 
 def push_to_region(ctx: PlanContext, obj: str, region: str, tries: int = 4) -> Iterator[Phase]:
     """Slide a flat object (too wide to grasp) across the table into a region.
 
     The closed fingers go down just above the table behind the object's edge
-    and push towards the region's centre. Where the hand would not fit behind
-    the object (a cabinet there), the push bends by up to 90 degrees and goes
-    part of the way; after each push the object is measured again.
+    and push towards the region's centre, the hand leaning away from the robot
+    (``PUSH_LEAN``) to reach far. Where the hand would not fit behind
+    the object (a cabinet there), it turns its long side away, then the push
+    bends by up to 90 degrees and goes part of the way; after each push the
+    object is measured again.
     """
     scene, p = ctx.scene, ctx.params
     goal_pred = ["on", obj, region]
@@ -41,23 +47,29 @@ def push_to_region(ctx: PlanContext, obj: str, region: str, tries: int = 4) -> I
             a = heading + math.radians(deg)
             d = np.array([math.cos(a), math.sin(a), 0.0])
             start = np.array([*(centre - d[:2] * (radius + 0.025)), z])
-            yaw = a + math.pi / 2   # closing axis across the push: the fingers' thin side leads
-            if hand_clearance(scene, obj, start, yaw, obstacles) >= 0.01:
-                chosen = (deg, d, start, yaw)
+            # The closed fingers push whichever way the hand is turned: turn its long side
+            # (the palm, ~21 cm on the Panda) away from a neighbour before bending the push.
+            for turn in (0, 15, -15, 30, -30, 45, -45, 60, -60, 90):
+                yaw = a + math.pi / 2 + math.radians(turn)
+                if hand_clearance(scene, obj, start, yaw, obstacles) >= 0.01:
+                    chosen = (deg, d, start, yaw)
+                    break
+            if chosen is not None:
                 break
         if chosen is None:
             ctx.failures.append(f"no room behind {obj} to push it")
             return
         deg, push, start, yaw = chosen
         # A bent push is a detour leg (it moves the object where the hand fits behind it).
-        length = dist if deg == 0 else 0.08
-        rot = down_mat(wrap_half_turn(yaw - math.pi / 2) + math.pi / 2)   # least wrist turn
+        length = dist if deg == 0 else 0.12
         end = start + push * (length + 0.005)
+        rot = scene.leaning_away(down_mat(scene.reachable_close_yaw(
+            wrap_half_turn(yaw - math.pi / 2) + math.pi / 2, [start, end])), start, PUSH_LEAN)
         yield Phase("above_push", lambda s=start, r=rot: (s + UP * 0.07, r), GRIP_CLOSE,
                     tol=0.012, max_steps=80)
         yield Phase("lower_push", lambda s=start, r=rot: (s, r), GRIP_CLOSE, tol=0.006,
                     speed=0.6, settle=0.004, align_xy=0.006, max_steps=40)
-        yield Phase("push", lambda e=end, r=rot: (e, r), GRIP_CLOSE, tol=0.008, speed=0.4,
+        yield Phase("push", lambda e=end, r=rot: (e, r), GRIP_CLOSE, tol=0.015, speed=0.4,
                     max_steps=100, until=lambda g=goal: bool(
                         np.linalg.norm(scene.body_pose(obj)[0][:2] - g) < 0.01))
         here = scene.eef_pos()
