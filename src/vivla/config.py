@@ -710,13 +710,14 @@ class ClusterParams(StrictModel):
     policy_gpus: Annotated[float, Field(ge=0.0)] = Field(
         default=0.0, description="GPUs the evaluation's policy service asks Ray for (0: CPU).")
     policy_threads: PosInt | None = Field(
-        default=None, description="Torch threads of the policy service (null: its node's cores, "
-        "as a local run's policy has; Ray would give an actor that reserves no CPU one).")
+        default=None, description="Torch threads of the policy service (null: the CPUs its node "
+        "lets it use; Ray would give an actor that reserves no CPU one thread).")
     lost_worker_retries: Annotated[int, Field(ge=0)] = Field(
         default=1, description="A job (a trial, a task of demos, a conversion) whose worker "
-        "process died reruns this many times before it counts as an error, on both backends; "
-        "a hung one is stopped by its stage's timeout (eval.worker_timeout_s, "
-        "demos.attempt_timeout_s) and recorded, not rerun.")
+        "process died reruns this many times before it counts as an error, on both backends "
+        "(locally a dead worker breaks its pool: every job running in it counts a loss). A hung "
+        "trial or demo attempt is stopped by eval.worker_timeout_s / demos.attempt_timeout_s "
+        "and recorded, not rerun.")
 
 
 class SyntheticHumanParams(StrictModel):

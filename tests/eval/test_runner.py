@@ -57,7 +57,7 @@ def test_the_policy_service_runs_on_the_threads_it_is_given(local_ray):
     """Ray gives an actor that reserves no CPU one thread (OMP_NUM_THREADS=1)."""
     import os
 
-    for threads, want in ((None, os.cpu_count()), (1, 1)):
+    for threads, want in ((None, len(os.sched_getaffinity(0))), (1, 1)):
         policy = serve_policy(EvalPolicyParams(kind="random"), Path("."), seed=3, threads=threads)
         assert local_ray.get(policy.actor.describe.remote())["threads"] == want
         local_ray.kill(policy.actor)

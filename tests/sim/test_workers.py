@@ -46,12 +46,12 @@ def test_a_killed_worker_reruns_its_job_and_each_result_comes_once(tmp_path, kil
     assert kill_on_signal, "the worker never told its pid"
     assert sorted(r for _, r in results) == [0, 10, 20]   # every job once
     assert (tmp_path / "runs-1").read_text() == "xx"      # the killed one ran again
-    assert (tmp_path / "runs-2").read_text() == "x"       # started after the loss: ran once
+    assert (tmp_path / "runs-2").read_text() in ("x", "xx")   # in the broken pool, or after it
 
 
 def test_a_worker_that_dies_past_its_retries_stops_the_run_naming_its_job(tmp_path, kill_on_signal):
     jobs = [(str(tmp_path), x) for x in range(2)]
-    with pytest.raises(LostWorkerError, match=r"job \(.*, 1\): its worker process died 1 times"):
+    with pytest.raises(LostWorkerError, match=r"jobs \[.*, 1\)\] were running in a pool whose worker"):
         list(run_jobs(killed_once_job, jobs, workers=2, cluster=ClusterParams(lost_worker_retries=0)))
 
 
@@ -66,6 +66,26 @@ def test_time_limit_stops_a_block_that_runs_past_it_and_leaves_no_alarm():
     time.sleep(0.7)   # the finished block's alarm was cancelled: nothing fires here
     with time_limit(None, "no limit"):
         time.sleep(0.01)
+
+
+def test_time_limit_keeps_an_outer_timer_and_its_handler():
+    fired = []
+    previous = signal.signal(signal.SIGALRM, lambda *_: fired.append("outer"))
+    try:
+        signal.setitimer(signal.ITIMER_REAL, 0.6)
+        with time_limit(5.0, "a short step"):
+            time.sleep(0.1)
+        assert 0 < signal.getitimer(signal.ITIMER_REAL)[0] <= 0.5   # re-armed, not cancelled
+        time.sleep(0.8)
+        assert fired == ["outer"]
+        signal.setitimer(signal.ITIMER_REAL, 0.2)   # an outer deadline before the limit's
+        with pytest.raises(JobTimeout):
+            with time_limit(0.5, "a long step"):
+                time.sleep(3)
+        assert fired == ["outer", "outer"]
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
 
 
 def test_time_limit_refuses_a_thread_it_cannot_interrupt():

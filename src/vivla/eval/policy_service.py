@@ -31,7 +31,7 @@ class PolicyServer:
 
         # Ray sets OMP_NUM_THREADS=1 in an actor that reserves no CPU: a CPU policy would run
         # on one core while the simulators wait for it.
-        torch.set_num_threads(threads or os.cpu_count() or 1)
+        torch.set_num_threads(threads or len(os.sched_getaffinity(0)))
         self.policy = make_policy(p, Path(root), seed)
         self.batch_sizes: list[int] = []
         self.act_seconds: list[float] = []

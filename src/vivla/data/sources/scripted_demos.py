@@ -83,8 +83,10 @@ def record_task(job: TaskJob) -> list[AttemptRecord]:
     """Worker entry point: attempts for one task until enough successes."""
     from vivla.sim.env import LiberoEnv
     from vivla.sim.scripted import ScriptedDemonstrator, UnsupportedTaskError, run_demo
-    from vivla.sim.workers import time_limit
+    from vivla.sim.workers import require_main_thread, time_limit
 
+    if job.attempt_timeout_s is not None:   # before the attempts: inside one it would be recorded
+        require_main_thread("demos.attempt_timeout_s")
     writer = EpisodeStoreWriter(job.store, fps=job.fps, robot_type=job.spec.robot)
     records_dir = writer.partial / "attempts"
     records: list[AttemptRecord] = []

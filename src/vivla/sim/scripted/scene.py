@@ -113,7 +113,8 @@ class Scene:
         self._finger_qpos = [self.model.jnt_qposadr[self.model.joint(j).id]
                              for j in gripper.joints]
         arm = self.rs.robots[0].robot_joints
-        self._base_joint, self._wrist_joint = self.model.joint(arm[0]).id, self.model.joint(arm[-1]).id
+        self._base_joint = self.model.joint(arm[0]).id
+        self._wrist_joint = self.model.joint(arm[-1]).id
         self._geoms: dict[str, np.ndarray] = {}
 
     # -- robot ------------------------------------------------------------------------
@@ -125,6 +126,10 @@ class Scene:
 
     def finger_qpos(self) -> np.ndarray:
         return self.data.qpos[self._finger_qpos].copy()
+
+    def base_xy(self) -> np.ndarray:
+        """Where the arm's first joint turns (the robot's base), from above."""
+        return self.data.xanchor[self._base_joint][:2].copy()
 
     def wrist_margin(self, close_yaw: float, at: np.ndarray) -> float:
         """Predicted distance (rad) of the arm's last joint, the hand's turn about its approach
@@ -138,7 +143,7 @@ class Scene:
             return math.inf
         closing = self.eef_mat()[:, 0]
         turn = wrap_turn(close_yaw - math.atan2(closing[1], closing[0]))
-        pivot = d.xanchor[self._base_joint][:2]
+        pivot = self.base_xy()
         to_eef, to_at = self.eef_pos()[:2] - pivot, np.asarray(at)[:2] - pivot
         swing = wrap_turn(math.atan2(to_at[1], to_at[0]) - math.atan2(to_eef[1], to_eef[0]))
         q = d.qpos[m.jnt_qposadr[j]] + (turn - swing) / axis_z
@@ -149,7 +154,7 @@ class Scene:
         """``rot`` turned so that its approach axis leans ``angle`` (rad) away from the robot's
         base at ``at``: the wrist stays nearer the base, and the hand reaches farther at
         table height."""
-        away = np.asarray(at)[:2] - self.data.xanchor[self._base_joint][:2]
+        away = np.asarray(at)[:2] - self.base_xy()
         axis = np.cross([*(away / np.linalg.norm(away)), 0.0], UP)
         q, m = np.empty(4), np.empty(9)
         mujoco.mju_axisAngle2Quat(q, axis, angle)

@@ -127,8 +127,9 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
         long_side = object_widths(scene, obj)[0][1]
         turn = wrap_half_turn(align - math.atan2(long_side[1], long_side[0]))
         if abs(turn) > 0.1:
-            rot = down_mat(rot_yaw + turn)
             top = np.array([up[0], up[1], carry_z])
+            # the long side lines up half a turn round as well: whichever the wrist reaches
+            rot = down_mat(scene.reachable_close_yaw(rot_yaw + turn, [top, place(0.0)]))
             yield Phase("turn", lambda: (top, rot), GRIP_CLOSE, tol=0.02, max_steps=40)
     # ``place`` says where the object's origin goes (what LIBERO checks); the grip holds it
     # off-centre (rim grasps, grasp noise), so shift the release by the measured offset.

@@ -39,7 +39,8 @@ def push_to_region(ctx: PlanContext, obj: str, region: str, tries: int = 4) -> I
         if dist < 0.01:
             return
         radius = float(object_widths(scene, obj)[1][1]) / 2
-        z = scene.world_box(obj).lo[2] + 0.016   # fingertips ~6 mm over the table
+        table = scene.world_box(obj).lo[2]
+        z = table + 0.016   # fingertips ~6 mm over the table
         obstacles = _push_obstacles(scene, obj)
         heading = math.atan2(gap[1], gap[0])
         chosen = None
@@ -63,8 +64,8 @@ def push_to_region(ctx: PlanContext, obj: str, region: str, tries: int = 4) -> I
         # A bent push is a detour leg (it moves the object where the hand fits behind it).
         length = dist if deg == 0 else 0.12
         end = start + push * (length + 0.005)
-        rot = scene.leaning_away(down_mat(scene.reachable_close_yaw(
-            wrap_half_turn(yaw - math.pi / 2) + math.pi / 2, [start, end])), start, PUSH_LEAN)
+        yaw = scene.reachable_close_yaw(wrap_half_turn(yaw - math.pi / 2) + math.pi / 2, [start, end])
+        rot = scene.leaning_away(down_mat(yaw), start, _lean(scene, start, yaw, z - table))
         yield Phase("above_push", lambda s=start, r=rot: (s + UP * 0.07, r), GRIP_CLOSE,
                     tol=0.012, max_steps=80)
         yield Phase("lower_push", lambda s=start, r=rot: (s, r), GRIP_CLOSE, tol=0.006,
@@ -77,6 +78,18 @@ def push_to_region(ctx: PlanContext, obj: str, region: str, tries: int = 4) -> I
                     GRIP_CLOSE, tol=0.015, max_steps=25)
         if not scene.rs._eval_predicate(goal_pred):
             ctx.failures.append(f"push {attempt} left {obj} outside {region}")
+
+
+def _lean(scene: Scene, at: np.ndarray, yaw: float, site_height: float) -> float:
+    """The largest lean up to ``PUSH_LEAN`` that keeps the palm 1 cm above the table: leaning
+    lowers the palm's end toward the robot by its reach along the lean times sin(lean)."""
+    g = scene.gripper
+    away = np.asarray(at)[:2] - scene.base_xy()
+    along = abs(math.cos(yaw - math.atan2(away[1], away[0]))) * g.hand_half[0]
+    lean = PUSH_LEAN
+    while lean > 0 and site_height + g.hand_bottom * math.cos(lean) - along * math.sin(lean) < 0.01:
+        lean -= math.radians(5)
+    return max(lean, 0.0)
 
 
 def _push_obstacles(scene: Scene, obj: str) -> dict:
