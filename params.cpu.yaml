@@ -31,6 +31,7 @@ demos:                        # stage `demos`: scripted privileged demonstrator
                                # so 10 + 40 never wraps into the evaluation's inits 0-9
   max_steps: 400              # step limit of one attempt (after settling)
   long_max_steps: 600         # the same for libero_10 (long-horizon)
+  steps_per_extra_primitive: 100   # added per primitive of the plan past the first
   post_success_steps: 30      # keep recording after success (release, retreat)
   workers: 2                  # worker processes, one simulator each
   seed: 0

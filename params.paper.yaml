@@ -24,6 +24,7 @@ demos:                        # stage `demos`: scripted privileged demonstrator
   max_attempts_per_task: 100  # per robot and task
   max_steps: 400              # step limit of one attempt (after settling)
   long_max_steps: 700         # the same for libero_10 (long-horizon)
+  steps_per_extra_primitive: 100   # added per primitive of the plan past the first
   post_success_steps: 30      # keep recording after success (release, retreat)
   workers: 16                 # one simulator per core
   seed: 0

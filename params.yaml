@@ -29,6 +29,7 @@ demos:                        # stage `demos`: scripted privileged demonstrator
   max_attempts_per_task: 4    # per robot and task (a failing libero_10 task costs 4 x 600 steps)
   max_steps: 400              # step limit of one attempt (after settling)
   long_max_steps: 600         # the same for libero_10 (long-horizon)
+  steps_per_extra_primitive: 100   # added per primitive of the plan past the first
   post_success_steps: 30      # keep recording after success (release, retreat)
   workers: 2                  # worker processes, one simulator each
   seed: 0

@@ -117,6 +117,9 @@ class DemosParams(StrictModel):
     max_steps: PosInt = Field(default=400, description="Step limit of one attempt.")
     long_max_steps: PosInt = Field(
         default=600, description="Step limit of one attempt on libero_10 (long-horizon).")
+    steps_per_extra_primitive: Annotated[int, Field(ge=0)] = Field(
+        default=100, description="Added to the step limit for each primitive of the plan past "
+        "the first (e.g. move a bowl aside, open the drawer, then place: 2 x this).")
     post_success_steps: Annotated[int, Field(ge=0)] = Field(
         default=30, description="Steps recorded after LIBERO's first success (release, retreat); "
         "the goal must still hold at the end.")

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import logging
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -31,16 +32,11 @@ NUM_LATENT_TOKENS = 4
 
 def record_demo(params: Params, root: Path, suite: str, task: int, init_state: int) -> dict[str, Any]:
     """One successful Panda demonstration of ``task`` from ``init_state`` into ``root/data/demos``."""
-    from vivla.data.sources.scripted_demos import TaskJob, record_task
+    from vivla.data.sources.scripted_demos import record_task, task_job
     from vivla.data.store import EpisodeStore
-    from vivla.sim.env import EnvSpec
 
-    d = params.demos
-    job = TaskJob(spec=EnvSpec.from_params(params.sim, suite, task, "Panda"), role="agent",
-                  episodes=1, max_attempts=1, first_init_state=init_state,
-                  max_steps=d.max_steps_for(suite), settle_steps=params.sim.settle_steps,
-                  seed=d.seed, noise=d.noise, post_success_steps=d.post_success_steps,
-                  store=str(root / STORE), fps=float(params.sim.control_freq))
+    job = replace(task_job(params, root, suite, task, "Panda", "agent", episodes=1,
+                           max_attempts=1, first_init_state=init_state), store=str(root / STORE))
     records = record_task(job)
     if not records[-1].success:
         raise RuntimeError(f"the scripted demonstrator failed {suite} task {task} from init state "

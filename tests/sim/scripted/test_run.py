@@ -1,4 +1,5 @@
-"""run_demo with the scripted demonstrator on one libero_object task (needs the LIBERO simulator)."""
+"""run_demo: its step limit (pure Python) and the scripted demonstrator on libero_object tasks
+(the LIBERO simulator)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,52 @@ import pytest
 
 from vivla.config import DemoNoiseParams
 
-pytestmark = pytest.mark.sim
+
+class _StillEnv:
+    """Reset and step without a simulator: a 2x2 black frame, never a success."""
+
+    class spec:
+        image_size = 2
+
+    def reset(self, init_state_index, seed, settle_steps):
+        return self._obs()
+
+    def step(self, action):
+        return self._obs(), False
+
+    @staticmethod
+    def _obs():
+        return {"images": {"agentview": np.zeros((2, 2, 3), np.uint8)},
+                "state": np.zeros(8, np.float32)}
+
+
+class _PlanOf:
+    """A demonstrator whose plan has ``n`` primitives and that never finishes."""
+
+    done = False
+
+    def __init__(self, n):
+        self.n = n
+
+    def reset(self):
+        self.plan_size = self.n
+
+    def act(self):
+        return np.zeros(7, np.float32)
+
+    def executed(self, action):
+        return action
+
+
+@pytest.mark.parametrize(("primitives", "steps"), [(1, 50), (2, 60), (3, 70)])
+def test_the_step_limit_grows_with_each_primitive_past_the_first(primitives, steps):
+    from vivla.sim.scripted import run_demo
+
+    r = run_demo(_StillEnv(), _PlanOf(primitives), init_state_index=0, seed=0, max_steps=50,
+                 steps_per_extra_primitive=10)
+    assert not r.success and r.steps == steps
+    plain = run_demo(_StillEnv(), _PlanOf(primitives), init_state_index=0, seed=0, max_steps=50)
+    assert plain.steps == 50
 
 
 @pytest.fixture
@@ -15,6 +61,7 @@ def env(object_env):
     return object_env
 
 
+@pytest.mark.sim
 def test_demo_succeeds_with_expected_shapes(env):
     from vivla.sim.scripted import ScriptedDemonstrator, run_demo
 
@@ -33,6 +80,7 @@ def test_demo_succeeds_with_expected_shapes(env):
     assert r.seconds > 0
 
 
+@pytest.mark.sim
 def test_recording_continues_after_success_through_the_release(env):
     from vivla.sim.scripted import ScriptedDemonstrator, run_demo
 
@@ -47,6 +95,7 @@ def test_recording_continues_after_success_through_the_release(env):
     assert longer.actions[-1, 6] == -1.0  # the gripper was opened: the object was released
 
 
+@pytest.mark.sim
 def test_perturbed_demo_stores_the_corrections_and_still_succeeds(env, monkeypatch):
     from vivla.sim.scripted import ScriptedDemonstrator, run_demo
 
@@ -75,6 +124,7 @@ def test_perturbed_demo_stores_the_corrections_and_still_succeeds(env, monkeypat
     assert closed > 0 and not p[closed:].any()  # never pushed while holding or after
 
 
+@pytest.mark.sim
 def test_ur5e_demo_succeeds_and_releases():
     from vivla.sim.env import EnvSpec, LiberoEnv
     from vivla.sim.scripted import ROBOTIQ_85, ScriptedDemonstrator, run_demo

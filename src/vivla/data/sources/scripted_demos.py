@@ -44,6 +44,7 @@ class TaskJob:
     max_attempts: int
     first_init_state: int
     max_steps: int
+    steps_per_extra_primitive: int
     settle_steps: int
     seed: int
     noise: DemoNoiseParams
@@ -114,7 +115,8 @@ def record_task(job: TaskJob) -> list[AttemptRecord]:
             with time_limit(job.attempt_timeout_s, f"attempt {key}"):
                 result = run_demo(env, demo, init_state_index=init_index, seed=seed,
                                   max_steps=job.max_steps, settle_steps=job.settle_steps,
-                                  post_success_steps=job.post_success_steps)
+                                  post_success_steps=job.post_success_steps,
+                                  steps_per_extra_primitive=job.steps_per_extra_primitive)
         except UnsupportedTaskError as err:
             # Planning failed before the first step: cheap, and it can depend on the initial
             # state (e.g. which side of a moka pot is free), so the next attempt still runs.
@@ -153,20 +155,25 @@ def record_task(job: TaskJob) -> list[AttemptRecord]:
     return records
 
 
+def task_job(params: Params, root: Path, suite: str, task: int, robot: str, role: str,
+             episodes: int, max_attempts: int, first_init_state: int) -> TaskJob:
+    """The job of one (robot, suite, task) with the rest of its settings from ``params``."""
+    d = params.demos
+    return TaskJob(spec=EnvSpec.from_params(params.sim, suite, task, robot), role=role,
+                   episodes=episodes, max_attempts=max_attempts,
+                   first_init_state=first_init_state, max_steps=d.max_steps_for(suite),
+                   steps_per_extra_primitive=d.steps_per_extra_primitive,
+                   settle_steps=params.sim.settle_steps, seed=d.seed, noise=d.noise,
+                   post_success_steps=d.post_success_steps, store=str(root / d.output),
+                   fps=float(params.sim.control_freq), attempt_timeout_s=d.attempt_timeout_s)
+
+
 def demo_jobs(params: Params, root: Path) -> list[TaskJob]:
     d = params.demos
     tasks = d.tasks if d.tasks is not None else list(range(10))
-    jobs = [
-        TaskJob(spec=EnvSpec.from_params(params.sim, suite, t, r.robot), role=r.role,
-                episodes=r.episodes_per_task, max_attempts=d.max_attempts_per_task,
-                first_init_state=r.first_init_state,
-                max_steps=d.max_steps_for(suite), settle_steps=params.sim.settle_steps,
-                seed=d.seed, noise=d.noise,
-                post_success_steps=d.post_success_steps,
-                store=str(root / d.output), fps=float(params.sim.control_freq),
-                attempt_timeout_s=d.attempt_timeout_s)
-        for r in d.robots for suite in d.suites for t in tasks
-    ]
+    jobs = [task_job(params, root, suite, t, r.robot, r.role, r.episodes_per_task,
+                     d.max_attempts_per_task, r.first_init_state)
+            for r in d.robots for suite in d.suites for t in tasks]
     # Longest first (libero_10 chains several skills) so no worker idles at the end.
     return sorted(jobs, key=lambda j: j.spec.suite != "libero_10")
 

@@ -56,6 +56,7 @@ class ScriptedDemonstrator:
         self._push_phase: Phase | None = None
         self._push_rng: np.random.Generator | None = None
         self._closed_once = False
+        self.plan_size = 0   # primitives in the current plan (run_demo's step limit grows with it)
 
     # -- public API -----------------------------------------------------------------------
     def reset(self) -> None:
@@ -66,6 +67,7 @@ class ScriptedDemonstrator:
         self.ctx = PlanContext(scene, EpisodeParams(speed, self.rng, self.noise))
         goal = self.env.robosuite_env.parsed_problem["goal_state"]
         primitives = plan_goal(self.ctx, goal)
+        self.plan_size = len(primitives)
         self._phases = (ph for make in primitives for ph in make())
         self._phase = None
         self._done = False

@@ -24,8 +24,10 @@ class DemoResult:
 
 def run_demo(env: LiberoEnv, demonstrator: ScriptedDemonstrator, init_state_index: int,
              seed: int, max_steps: int, settle_steps: int = 10,
-             post_success_steps: int = 0) -> DemoResult:
-    """Reset to a LIBERO init state and run the demonstrator until success or ``max_steps``.
+             post_success_steps: int = 0, steps_per_extra_primitive: int = 0) -> DemoResult:
+    """Reset to a LIBERO init state and run the demonstrator until success or the step limit:
+    ``max_steps``, plus ``steps_per_extra_primitive`` for each primitive of its plan past the
+    first (opening a drawer before placing into it takes steps a one-primitive task does not).
 
     LIBERO's success usually fires while the object is still held (its centre is
     already inside the target region), so with ``post_success_steps > 0`` the
@@ -38,6 +40,7 @@ def run_demo(env: LiberoEnv, demonstrator: ScriptedDemonstrator, init_state_inde
     t0 = time.perf_counter()
     obs = env.reset(init_state_index=init_state_index, seed=seed, settle_steps=settle_steps)
     demonstrator.reset()
+    max_steps += steps_per_extra_primitive * max(0, demonstrator.plan_size - 1)
     frames: dict[str, list[np.ndarray]] = {cam: [] for cam in obs["images"]}
     states, actions, perturbed = [], [], []
     success = False
