@@ -1,4 +1,5 @@
-"""Gripper geometry tables of the scripted demonstrator's scene (no simulator)."""
+"""The scripted demonstrator's scene: gripper geometry tables (no simulator) and what it reads
+from a LIBERO scene."""
 
 import pytest
 
@@ -31,3 +32,17 @@ def test_geometry_is_consistent(g):
     assert g.max_grasp_width < g.finger_gap            # an object that fits leaves a margin
     assert g.finger_span[0] <= g.finger_gap / 2 < g.finger_span[1] <= g.hand_half[0]
     assert 0 < g.fingertip_below_site < g.hand_bottom
+
+
+@pytest.mark.sim
+def test_the_surface_below_a_plates_centre_is_its_floor_not_its_rim(spatial_env):
+    from vivla.sim.scripted.scene import Scene
+
+    spatial_env.reset(init_state_index=0, seed=0, settle_steps=10)
+    scene = Scene(spatial_env)
+    plate = scene.world_box("plate_1")
+    floor = scene.surface_below(plate.center[:2], plate.hi[2] + 0.001)
+    assert plate.lo[2] < floor < plate.hi[2] - 0.005   # measured: 1.1 cm below the rim
+    beside = plate.lo[:2] - 0.05                        # the table next to the plate
+    assert scene.surface_below(beside, plate.hi[2]) == pytest.approx(plate.lo[2], abs=0.003)
+    assert scene.surface_below(plate.center[:2], plate.lo[2] - 2.0) is None   # nothing below

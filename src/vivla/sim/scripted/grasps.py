@@ -83,7 +83,7 @@ def graspable_width(scene: Scene, obj: str) -> float:
     return float(object_widths(scene, obj)[1][0])
 
 
-RIM_GRIP_DEPTH = 0.015   # grip site below the rim of an open-top object
+RIM_GRIP_DEPTH = 0.02    # grip site below the rim of an open-top object (README: 1.5 cm slipped)
 RIM_WALL = 0.006         # assumed wall thickness: the site sits this far inside the outline
 RIM_GRIP_SLACK = 0.004   # grasp noise across the wall, small so both fingers stay on their side
 

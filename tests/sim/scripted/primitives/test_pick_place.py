@@ -1,4 +1,5 @@
-"""Pick and place in the LIBERO simulator: rim grasps and the wrist's joint limit."""
+"""Pick and place in the LIBERO simulator: rim grasps (the wrist's joint limit, the pinch's
+depth)."""
 
 from __future__ import annotations
 
@@ -31,6 +32,45 @@ def test_a_grasp_on_the_robots_left_turns_the_hand_the_way_its_wrist_reaches(spa
     demo = ScriptedDemonstrator(env, rng=np.random.default_rng(0))
     result = run_demo(env, demo, init_state_index=0, seed=0, max_steps=300)
     assert result.success and not demo.ctx.failures
+
+
+def test_a_rim_pinch_holds_the_bowl_as_it_lifts():
+    """libero_spatial task 8, the demos stage's attempt 0 (its seed, init state 0): pinched
+    1.5 cm below the rim (about 1 cm after the descent's tolerance) the bowl's wall slid out
+    of the pads at each of the three lifts; 2 cm below, the first grasp holds."""
+    from vivla.config import DemoNoiseParams
+    from vivla.data.sources.scripted_demos import attempt_seed
+    from vivla.sim.env import EnvSpec, LiberoEnv
+    from vivla.sim.scripted import ScriptedDemonstrator, run_demo
+
+    seed = attempt_seed(0, "libero_spatial", 8, 0)
+    with LiberoEnv(EnvSpec("libero_spatial", 8, cameras=("agentview",), image_size=64)) as env:
+        demo = ScriptedDemonstrator(env, DemoNoiseParams(), np.random.default_rng(seed))
+        result = run_demo(env, demo, init_state_index=0, seed=seed, max_steps=400,
+                          post_success_steps=30)
+        assert result.success and env.check_success()
+        assert not any("missed" in f for f in demo.ctx.failures), demo.ctx.failures
+
+
+def test_a_bowl_is_released_just_above_the_plates_floor():
+    """libero_spatial task 7 with the UR5e, the demos stage's attempt 0: released 1.5 cm above
+    the plate's rim (2.6 cm above its floor) the bowl landed tilted 7 deg on the rim, half off
+    the plate, and LIBERO's success did not hold; released above the floor it sits flat."""
+    from vivla.config import DemoNoiseParams
+    from vivla.data.sources.scripted_demos import attempt_seed
+    from vivla.sim.env import EnvSpec, LiberoEnv
+    from vivla.sim.scripted import ScriptedDemonstrator, run_demo
+    from vivla.sim.scripted.scene import Scene
+
+    seed = attempt_seed(0, "libero_spatial", 7, 0, "UR5e")
+    with LiberoEnv(EnvSpec("libero_spatial", 7, robot="UR5e", cameras=("agentview",),
+                           image_size=64)) as env:
+        demo = ScriptedDemonstrator(env, DemoNoiseParams(), np.random.default_rng(seed))
+        result = run_demo(env, demo, init_state_index=0, seed=seed, max_steps=400,
+                          post_success_steps=30)
+        assert result.success and env.check_success()
+        _, mat = Scene(env).body_pose("akita_black_bowl_1")
+        assert math.degrees(math.acos(min(1.0, mat[2, 2]))) < 4.5   # measured 3.0 (before 6.8)
 
 
 def test_a_grasp_the_wrist_reaches_either_way_keeps_its_yaw(object_env):

@@ -169,15 +169,20 @@ def in_region_place(scene: Scene, region: str, owner: str | None) -> Callable[[f
 
 
 def on_place(scene: Scene, target: str) -> Callable[[float], np.ndarray]:
-    """Release point: object bottom 1.5 cm above the target's top (region or object)."""
+    """Release point: object bottom 1.5 cm above the target's top (region or object), or
+    above the surface at an object's centre where it is lower: a plate's floor lies 1 cm below
+    its rim, and a bowl dropped from higher rolls off it."""
     def place(hang: float) -> np.ndarray:
         if scene.has_region(target):
             box = scene.region_box(target)
             owner = scene.region_owner(target)
-            top = scene.world_box(owner).hi[2] if owner and scene.has_object(owner) else box.lo[2]
+            holder = owner if owner and scene.has_object(owner) else None
         else:
-            box = scene.world_box(target)
-            top = box.hi[2]
+            box, holder = scene.world_box(target), target
+        top = box.lo[2] if holder is None else scene.world_box(holder).hi[2]
+        if holder is not None:
+            surface = scene.surface_below(box.center[:2], top + 0.001)
+            top = min(top, surface) if surface is not None else top
         return np.array([box.center[0], box.center[1], top + 0.015 + hang])
     return place
 
