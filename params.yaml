@@ -26,7 +26,8 @@ demos:                        # stage `demos`: scripted privileged demonstrator
     - {robot: UR5e, role: expert, episodes_per_task: 2,    # cross-embodiment expert videos
        first_init_state: 0}   # the Panda's scenes (inits 0, 1): lat_eval compares the two
                               # robots in the same scene; eval trial 0 gets init 1's video
-  max_attempts_per_task: 4    # per robot and task (a failing libero_10 task costs 4 x 600 steps)
+  max_attempts_per_task: 4    # per robot and task (a failing libero_10 task costs 4 x 600 steps and
+                              # 100 per primitive past the first)
   max_steps: 400              # step limit of one attempt (after settling)
   long_max_steps: 600         # the same for libero_10 (long-horizon)
   steps_per_extra_primitive: 100   # added per primitive of the plan past the first

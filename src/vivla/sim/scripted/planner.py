@@ -22,6 +22,7 @@ from vivla.sim.scripted.primitives.pick_place import (
     blocks_grasp,
     in_region_place,
     on_place,
+    on_top,
     pick_and_place,
     spot_in,
     staging_place,
@@ -99,7 +100,7 @@ def plan_goal(ctx: PlanContext, goal_state: list) -> list[Callable[[], Iterator[
                 if not (scene.has_region(target) or scene.has_object(target)):
                     raise UnsupportedTaskError(f"goal predicate 'on': unknown target {target!r}")
                 place = on_place(scene, target)
-                rim_z = place(0.0)[2]
+                rim_z = on_top(scene, target)[1] + 0.015   # the rim, not a plate's lower floor
             if sharing.count(target) > 1 and scene.has_region(target):
                 k = placed.get(target, 0)
                 placed[target] = k + 1

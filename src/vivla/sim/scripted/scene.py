@@ -222,9 +222,10 @@ class Scene:
         return Box(c.min(0), c.max(0))
 
     def surface_below(self, xy: np.ndarray, z_from: float) -> float | None:
-        """Height of the first collision surface straight below (x, y, z_from), or None."""
+        """Height of the first visible collision surface straight below (x, y, z_from), or
+        None (MuJoCo's ray skips geoms of alpha 0, which some LIBERO objects' are)."""
         geom = np.zeros(1, np.int32)
-        groups = np.zeros(6, np.uint8)
+        groups = np.zeros(mujoco.mjNGROUP, np.uint8)
         groups[0] = 1   # robosuite puts collision geoms in group 0, visual meshes in 1
         d = mujoco.mj_ray(self.model, self.data, np.array([xy[0], xy[1], z_from], float),
                           np.array([0.0, 0.0, -1.0]), groups, 1, -1, geom)

@@ -168,22 +168,39 @@ def in_region_place(scene: Scene, region: str, owner: str | None) -> Callable[[f
     return place
 
 
+SHALLOW_FLOOR = 0.015   # a target whose floor lies at most this far below its top: a plate
+
+
+def on_top(scene: Scene, target: str) -> tuple[Box, float]:
+    """The target's box and the height an object put on it must clear: the top of the object
+    that owns it (a plate, a region's owner) or a free region's floor."""
+    if scene.has_region(target):
+        box = scene.region_box(target)
+        owner = scene.region_owner(target)
+        if owner and scene.has_object(owner):
+            return box, scene.world_box(owner).hi[2]
+        return box, box.lo[2]
+    box = scene.world_box(target)
+    return box, box.hi[2]
+
+
 def on_place(scene: Scene, target: str) -> Callable[[float], np.ndarray]:
-    """Release point: object bottom 1.5 cm above the target's top (region or object), or
-    above the surface at an object's centre where it is lower: a plate's floor lies 1 cm below
-    its rim, and a bowl dropped from higher rolls off it."""
+    """Release point: object bottom 1.5 cm above the target's top (region or object), or, on a
+    shallow object such as a plate, above its floor: a plate's floor lies 1.1 cm below its
+    rim, and a bowl dropped from higher rolled off it. Measured once, before anything is held
+    above the target (the ray would find the held object); a deeper holder (a bowl) keeps the
+    release above its rim, where the carried object still fits."""
+    box, top = on_top(scene, target)
+    holder = scene.region_owner(target) if scene.has_region(target) else target
+    depth = 0.0
+    if holder is not None and scene.has_object(holder):
+        surface = scene.surface_below(box.center[:2], top + 0.001)
+        if surface is not None and 0.0 < top - surface <= SHALLOW_FLOOR:
+            depth = top - surface
+
     def place(hang: float) -> np.ndarray:
-        if scene.has_region(target):
-            box = scene.region_box(target)
-            owner = scene.region_owner(target)
-            holder = owner if owner and scene.has_object(owner) else None
-        else:
-            box, holder = scene.world_box(target), target
-        top = box.lo[2] if holder is None else scene.world_box(holder).hi[2]
-        if holder is not None:
-            surface = scene.surface_below(box.center[:2], top + 0.001)
-            top = min(top, surface) if surface is not None else top
-        return np.array([box.center[0], box.center[1], top + 0.015 + hang])
+        box, top = on_top(scene, target)
+        return np.array([box.center[0], box.center[1], top - depth + 0.015 + hang])
     return place
 
 
