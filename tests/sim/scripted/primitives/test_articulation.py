@@ -1,7 +1,8 @@
-"""Articulation skills of the scripted demonstrator: drawers, knobs (need the LIBERO simulator).
+"""Articulation skills of the scripted demonstrator: drawers, knobs, doors (need the LIBERO
+simulator).
 
-Every test runs one short episode in the shared libero_goal scene, its goal swapped for the
-predicate under test.
+Every test runs one short episode, its goal swapped for the predicate under test: in the
+shared libero_goal scene, or (doors) libero_10's microwave scene.
 """
 
 from __future__ import annotations
@@ -65,3 +66,17 @@ def test_closes_an_open_drawer(env, monkeypatch):
     steps = _run(env, ScriptedDemonstrator(env, rng=np.random.default_rng(2)), 200,
                  prepare=pull_out_top_drawer)
     assert steps is not None and env.robosuite_env.object_states_dict[region].is_close()
+
+
+def test_swings_the_microwave_door_shut(monkeypatch):
+    """libero_10 task 9 starts with the microwave open; its goal cut to the door alone."""
+    from vivla.sim.env import EnvSpec, LiberoEnv
+    from vivla.sim.scripted import ScriptedDemonstrator
+
+    with LiberoEnv(EnvSpec("libero_10", 9, cameras=("agentview",), image_size=64)) as env:
+        microwave = env.robosuite_env.object_states_dict["microwave_1"]
+        env.reset(init_state_index=0, seed=0, settle_steps=10)
+        assert microwave.is_open()
+        _with_goal(env, monkeypatch, [["close", "microwave_1"]])
+        steps = _run(env, ScriptedDemonstrator(env, rng=np.random.default_rng(3)), 250)
+        assert steps is not None and microwave.is_close()

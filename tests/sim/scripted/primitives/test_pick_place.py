@@ -1,5 +1,5 @@
 """Pick and place in the LIBERO simulator: rim grasps (the wrist's joint limit, the pinch's
-depth)."""
+depth), placing on a plate and on top of a fixture."""
 
 from __future__ import annotations
 
@@ -83,3 +83,17 @@ def test_a_grasp_the_wrist_reaches_either_way_keeps_its_yaw(object_env):
     yaw = math.atan2(closing[1], closing[0])   # no turn, no swing: the joint stays where it is
     assert scene.wrist_margin(yaw, here) >= WRIST_MARGIN
     assert scene.reachable_close_yaw(yaw, [here]) == yaw
+
+
+def test_puts_the_bowl_on_top_of_the_cabinet(goal_env, monkeypatch):
+    """libero_goal task 4's goal in the shared libero_goal scene: the bowl lifted over the
+    cabinet and set down on its top."""
+    from vivla.sim.scripted import ScriptedDemonstrator, run_demo
+
+    problem = dict(goal_env.robosuite_env.parsed_problem,
+                   goal_state=[["on", "akita_black_bowl_1", "wooden_cabinet_1_top_side"]])
+    monkeypatch.setattr(goal_env.robosuite_env, "parsed_problem", problem)
+    demo = ScriptedDemonstrator(goal_env, rng=np.random.default_rng(4))
+    result = run_demo(goal_env, demo, init_state_index=0, seed=0, max_steps=400,
+                      post_success_steps=30)
+    assert result.success and goal_env.check_success(), demo.ctx.failures
