@@ -3,6 +3,22 @@
 import pytest
 
 
+def pytest_collection_modifyitems(config, items):
+    """Tests that declare a longer timeout than the suite's default run first.
+
+    pytest-xdist's worksteal gives each worker a contiguous share of the collection and
+    steals from a share's end. Collected last, the ablation sweep (2634 s) started 1551 s
+    into the suite and ran alone for its last ~29 min, the other worker idle (4195 s in all,
+    b125602); first, it runs beside the rest."""
+    default = config.getoption("timeout") or 0
+
+    def declared_timeout(item) -> float:
+        marker = item.get_closest_marker("timeout")
+        return marker.args[0] if marker and marker.args else default
+
+    items.sort(key=declared_timeout, reverse=True)   # stable: the others keep their order
+
+
 @pytest.fixture(scope="module")
 def prefect_server():
     """A temporary Prefect server with its own database, one per test module.
