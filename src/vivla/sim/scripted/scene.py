@@ -154,12 +154,7 @@ class Scene:
         """``rot`` turned so that its approach axis leans ``angle`` (rad) away from the robot's
         base at ``at``: the wrist stays nearer the base, and the hand reaches farther at
         table height."""
-        away = np.asarray(at)[:2] - self.base_xy()
-        axis = np.cross([*(away / np.linalg.norm(away)), 0.0], UP)
-        q, m = np.empty(4), np.empty(9)
-        mujoco.mju_axisAngle2Quat(q, axis, angle)
-        mujoco.mju_quat2Mat(m, q)
-        return m.reshape(3, 3) @ rot
+        return leaning(rot, np.asarray(at)[:2] - self.base_xy(), angle)
 
     def reachable_close_yaw(self, close_yaw: float, points: list[np.ndarray]) -> float:
         """``close_yaw``, or the same parallel-jaw grasp half a turn round if ``close_yaw``
@@ -277,6 +272,16 @@ def down_mat(close_yaw: float) -> np.ndarray:
     """
     c, s = math.cos(close_yaw), math.sin(close_yaw)
     return np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
+
+
+def leaning(rot: np.ndarray, toward: np.ndarray, angle: float) -> np.ndarray:
+    """``rot`` turned so that its approach axis (pointing down) leans ``angle`` (rad) toward
+    the horizontal direction ``toward``: the fingers lead that way, the wrist trails."""
+    axis = np.cross([*(toward[:2] / np.linalg.norm(toward[:2])), 0.0], UP)
+    q, m = np.empty(4), np.empty(9)
+    mujoco.mju_axisAngle2Quat(q, axis, angle)
+    mujoco.mju_quat2Mat(m, q)
+    return m.reshape(3, 3) @ rot
 
 
 def wrap_turn(a: float) -> float:

@@ -80,3 +80,17 @@ def test_swings_the_microwave_door_shut(monkeypatch):
         _with_goal(env, monkeypatch, [["close", "microwave_1"]])
         steps = _run(env, ScriptedDemonstrator(env, rng=np.random.default_rng(3)), 250)
         assert steps is not None and microwave.is_close()
+
+
+def test_closes_the_bottom_drawer_without_the_forearm_meeting_the_cabinet(monkeypatch):
+    """libero_10 task 3 starts with the bottom drawer open; its goal cut to closing it. With
+    the hand pointing straight down the Panda's forearm met the cabinet's front with the
+    drawer 4.5 cm short of shut; leaning into the push, the fingers leading, it closes."""
+    from vivla.sim.env import EnvSpec, LiberoEnv
+    from vivla.sim.scripted import ScriptedDemonstrator
+
+    region = "white_cabinet_1_bottom_region"
+    with LiberoEnv(EnvSpec("libero_10", 3, cameras=("agentview",), image_size=64)) as env:
+        _with_goal(env, monkeypatch, [["close", region]])
+        steps = _run(env, ScriptedDemonstrator(env, rng=np.random.default_rng(5)), 250)
+        assert steps is not None and env.robosuite_env.object_states_dict[region].is_close()

@@ -26,8 +26,14 @@ from vivla.sim.scripted.scene import (
     Scene,
     UnsupportedTaskError,
     down_mat,
+    leaning,
     rot_error,
 )
+
+# A drawer-closing hand leans this far (rad) into the push, its fingers leading: pointing
+# straight down at libero_10's bottom drawer, the Panda's forearm met the cabinet's front
+# 5 cm before the drawer shut.
+CLOSE_LEAN = math.radians(20)
 
 # ----------------------------------------------------------------------------------------
 # Articulations in the simulator
@@ -203,7 +209,7 @@ def close_drawer(ctx: PlanContext, art: Articulation) -> Iterator[Phase]:
         return
     # Closing axis across the push: the fingers' thin side meets the handle.
     yaw = math.atan2(push[1], push[0]) + math.pi / 2
-    rot = _closer_mat(scene, down_mat(yaw), down_mat(yaw + math.pi))
+    rot = leaning(_closer_mat(scene, down_mat(yaw), down_mat(yaw + math.pi)), push, CLOSE_LEAN)
     front = handle.center - push * (handle.size @ np.abs(push) / 2 + 0.02)
     front[2] = handle.center[2]
     front += p.approach_offset(horizontal_only=True) * np.abs(np.cross(UP, push))
