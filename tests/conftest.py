@@ -10,11 +10,13 @@ def pytest_collection_modifyitems(config, items):
     steals from a share's end. Collected last, the ablation sweep (2634 s) started 1551 s
     into the suite and ran alone for its last ~29 min, the other worker idle (4195 s in all,
     b125602); first, it runs beside the rest."""
-    default = config.getoption("timeout") or 0
+    default = config.getoption("timeout", None) or 0
 
     def declared_timeout(item) -> float:
         marker = item.get_closest_marker("timeout")
-        return marker.args[0] if marker and marker.args else default
+        if marker is None:
+            return default
+        return marker.kwargs.get("timeout", marker.args[0] if marker.args else default)
 
     items.sort(key=declared_timeout, reverse=True)   # stable: the others keep their order
 

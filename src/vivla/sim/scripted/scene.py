@@ -276,8 +276,12 @@ def down_mat(close_yaw: float) -> np.ndarray:
 
 def leaning(rot: np.ndarray, toward: np.ndarray, angle: float) -> np.ndarray:
     """``rot`` turned so that its approach axis (pointing down) leans ``angle`` (rad) toward
-    the horizontal direction ``toward``: the fingers lead that way, the wrist trails."""
-    axis = np.cross([*(toward[:2] / np.linalg.norm(toward[:2])), 0.0], UP)
+    the horizontal direction ``toward``: the fingers lead that way, the wrist trails. A
+    ``toward`` with no horizontal part (a vertical slide) leaves ``rot`` as it is."""
+    norm = np.linalg.norm(toward[:2])
+    if norm < 1e-9:
+        return rot
+    axis = np.cross([*(toward[:2] / norm), 0.0], UP)
     q, m = np.empty(4), np.empty(9)
     mujoco.mju_axisAngle2Quat(q, axis, angle)
     mujoco.mju_quat2Mat(m, q)

@@ -2,7 +2,7 @@
 simulator).
 
 Every test runs one short episode, its goal swapped for the predicate under test: in the
-shared libero_goal scene, or (doors) libero_10's microwave scene.
+shared libero_goal scene, or libero_10's scenes (the microwave, the bottom drawer).
 """
 
 from __future__ import annotations
@@ -91,6 +91,8 @@ def test_closes_the_bottom_drawer_without_the_forearm_meeting_the_cabinet(monkey
 
     region = "white_cabinet_1_bottom_region"
     with LiberoEnv(EnvSpec("libero_10", 3, cameras=("agentview",), image_size=64)) as env:
+        env.reset(init_state_index=0, seed=0, settle_steps=10)
+        assert not env.robosuite_env.object_states_dict[region].is_close()
         _with_goal(env, monkeypatch, [["close", region]])
         steps = _run(env, ScriptedDemonstrator(env, rng=np.random.default_rng(5)), 250)
         assert steps is not None and env.robosuite_env.object_states_dict[region].is_close()
