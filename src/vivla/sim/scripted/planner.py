@@ -45,8 +45,10 @@ def plan_goal(ctx: PlanContext, goal_state: list) -> list[Callable[[], Iterator[
     last: list[Callable[[], Iterator[Phase]]] = []
     opened: set[str] = set()
     # Several objects going to one region get side-by-side spots instead of the same centre.
-    sharing = [str(p[2]) for p in goal_state if str(p[0]).lower() in ("in", "on") and len(p) == 3]
-    placed: dict[str, int] = {}
+    sharing: dict[str, list[str]] = {}
+    for p in goal_state:
+        if str(p[0]).lower() in ("in", "on") and len(p) == 3:
+            sharing.setdefault(str(p[2]), []).append(str(p[1]))
     for pred in goal_state:
         name = str(pred[0]).lower()
         args = [str(a) for a in pred[1:]]
@@ -101,10 +103,9 @@ def plan_goal(ctx: PlanContext, goal_state: list) -> list[Callable[[], Iterator[
                     raise UnsupportedTaskError(f"goal predicate 'on': unknown target {target!r}")
                 place = on_place(scene, target)
                 rim_z = on_top(scene, target)[1] + 0.015   # the rim, not a plate's lower floor
-            if sharing.count(target) > 1 and scene.has_region(target):
-                k = placed.get(target, 0)
-                placed[target] = k + 1
-                place = spot_in(scene, target, place, k, sharing.count(target))
+            row = sharing[target]
+            if len(row) > 1 and scene.has_region(target):
+                place = spot_in(scene, target, place, row, row.index(obj), contain=name == "in")
             middle.append(lambda o=obj, pl=place, r=rim_z, g=grip, a=align:
                           pick_and_place(ctx, o, pl, r, grip=g, align=a))
         else:

@@ -53,6 +53,25 @@ def test_turns_on_the_stove(env, monkeypatch):
     assert steps is not None and env.robosuite_env.object_states_dict["flat_stove_1"].turn_on()
 
 
+def test_leaves_a_stove_that_is_already_on_alone(env, monkeypatch):
+    """Some of libero_10/8's initial states have the knob at 1.14 rad, inside LIBERO's turn-on
+    range [0.5, 2.1]: aiming just past the range's near end twisted it down to 0.39, off."""
+    from vivla.sim.scripted import ScriptedDemonstrator
+    from vivla.sim.scripted.primitives.articulation import articulation, turn_knob
+    from vivla.sim.scripted.scene import Scene
+
+    _with_goal(env, monkeypatch, [["turnon", "flat_stove_1"]])
+    env.reset(init_state_index=0, seed=0, settle_steps=10)
+    scene = Scene(env)
+    knob = articulation(scene, "flat_stove_1")
+    scene.data.qpos[scene.model.jnt_qposadr[knob.joint]] = 1.138
+    env.sim.forward()
+    assert env.robosuite_env.object_states_dict["flat_stove_1"].turn_on()
+    demo = ScriptedDemonstrator(env, rng=np.random.default_rng(1))
+    demo.reset()
+    assert list(turn_knob(demo.ctx, knob)) == []
+
+
 def test_closes_an_open_drawer(env, monkeypatch):
     from vivla.sim.scripted import ScriptedDemonstrator
 

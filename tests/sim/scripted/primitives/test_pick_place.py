@@ -97,3 +97,39 @@ def test_puts_the_bowl_on_top_of_the_cabinet(goal_env, monkeypatch):
     result = run_demo(goal_env, demo, init_state_index=0, seed=0, max_steps=400,
                       post_success_steps=30)
     assert result.success and goal_env.check_success(), demo.ctx.failures
+
+
+@pytest.mark.parametrize(("task", "contain"), [(8, False), (1, True)])
+def test_objects_sharing_a_region_get_spots_their_footprints_apart(task, contain):
+    """libero_10 task 8 puts two moka pots on a 15 cm stove: spread evenly over it they stood
+    6.8 cm apart, less than a pot's width, and the second landed on the first. Their spots are
+    now a pot's width and a gap apart, each centre on the stove. Task 1's basket, a container,
+    keeps both footprints (cream cheese and butter) inside its region."""
+    from vivla.sim.env import EnvSpec, LiberoEnv
+    from vivla.sim.scripted.geometry import footprint
+    from vivla.sim.scripted.primitives.pick_place import SPOT_GAP, spot_in
+    from vivla.sim.scripted.scene import Scene
+
+    with LiberoEnv(EnvSpec("libero_10", task, cameras=("agentview",), image_size=64)) as env:
+        env.reset(init_state_index=0, seed=0, settle_steps=10)
+        scene = Scene(env)
+        goal = env.robosuite_env.parsed_problem["goal_state"]
+        region = str(goal[0][2])
+        objs = [str(p[1]) for p in goal if len(p) == 3 and str(p[2]) == region]
+        box = scene.region_box(region)
+        centre = np.array([box.center[0], box.center[1], 0.0])
+        spots = [spot_in(scene, region, lambda hang: centre, objs, k, contain=contain)(0.0)
+                 for k in range(len(objs))]
+        # Each object's outline, moved from where it stands to its spot.
+        outlines = [footprint(scene, o) - scene.body_pose(o)[0][:2] + s[:2]
+                    for o, s in zip(objs, spots, strict=True)]
+    axis = np.abs(spots[1] - spots[0])[:2].argmax()
+    gap = outlines[1][:, axis].min() - outlines[0][:, axis].max()
+    if contain:
+        for outline in outlines:
+            assert (outline >= box.lo[:2] - 1e-6).all() and (outline <= box.hi[:2] + 1e-6).all()
+        assert gap > -0.005   # the row fits without the objects overlapping by more than 5 mm
+    else:
+        assert gap >= SPOT_GAP - 1e-6
+        for s in spots:
+            assert (s[:2] > box.lo[:2]).all() and (s[:2] < box.hi[:2]).all()

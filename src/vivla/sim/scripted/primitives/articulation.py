@@ -106,9 +106,13 @@ def _range_target(ranges: dict, key: str, current: float) -> float:
     """A joint value just inside LIBERO's range for ``key`` (open, close, turnon).
 
     The predicates compare against the range's near end; aim a little past it,
-    short of the far end (often the joint limit).
+    short of the far end (often the joint limit). A joint already inside the range
+    stays where it is: some of libero_10/8's initial states have the stove on, and
+    aiming past the range's near end turned it off.
     """
     lo, hi = sorted(ranges[key])
+    if lo <= current <= hi:
+        return current
     near, far = (lo, hi) if abs(current - lo) < abs(current - hi) else (hi, lo)
     step = min(0.6 * abs(far - near), 0.25)
     return near + math.copysign(step, far - near)

@@ -204,13 +204,45 @@ def on_place(scene: Scene, target: str) -> Callable[[float], np.ndarray]:
     return place
 
 
-def spot_in(scene: Scene, region: str, place: Callable[[float], np.ndarray], k: int, n: int
-             ) -> Callable[[float], np.ndarray]:
-    """The k-th of n spots spread along a region's longer side (y if square: across the reach)."""
+SPOT_GAP = 0.01      # the least room between the footprints of objects sharing a region
+SPOT_MARGIN = 0.01   # on a surface, how far inside the region's edge a centre must stay
+
+
+def _extent(scene: Scene, obj: str, axis: np.ndarray) -> float:
+    along = footprint(scene, obj) @ axis[:2]
+    return float(along.max() - along.min())
+
+
+def spot_in(scene: Scene, region: str, place: Callable[[float], np.ndarray], objs: list[str],
+            k: int, *, contain: bool) -> Callable[[float], np.ndarray]:
+    """The spot of ``objs[k]`` in a row of ``objs`` side by side, centred on ``place``.
+
+    The row runs along the region's side on which the objects need the least room (the longer
+    side, y if square, when both need the same), spaced by their footprints with equal gaps at
+    least SPOT_GAP wide. In a container (``contain``) the row is squeezed to keep every
+    footprint inside the region, its walls; on a surface only the centres must stay inside
+    (LIBERO's ``on`` checks an object's position against the region, and two moka pots on a
+    15 cm stove need 17 cm side by side).
+    """
     size = scene.region_box(region).size
-    axis = np.array([1.0, 0.0, 0.0]) if size[0] > 1.2 * size[1] else np.array([0.0, 1.0, 0.0])
+    axes = [np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])]
+    longer = 0 if size[0] > 1.2 * size[1] else 1
+
+    def slack(axis: np.ndarray) -> float:
+        return float(size @ axis) - sum(_extent(scene, o, axis) for o in objs)
+    best = max(slack(a) for a in axes)
+    axis = axes[longer] if slack(axes[longer]) > best - 0.005 else axes[1 - longer]
     span = float(size @ axis)
-    offset = (k - (n - 1) / 2) * span / n * axis
+    widths = [_extent(scene, o, axis) for o in objs]
+    n = len(objs)
+    gap = max(SPOT_GAP, (span - sum(widths)) / (n + 1))
+    if contain and sum(widths) + gap * (n - 1) > span:
+        gap = (span - sum(widths)) / (n - 1)
+    row = sum(widths) + gap * (n - 1)
+    centre = -row / 2 + sum(widths[:k]) + gap * k + widths[k] / 2
+    if not contain:
+        centre = float(np.clip(centre, -span / 2 + SPOT_MARGIN, span / 2 - SPOT_MARGIN))
+    offset = centre * axis
 
     def spot(hang: float) -> np.ndarray:
         return place(hang) + offset
