@@ -27,6 +27,17 @@ class GraspChoice:
     clearance: float      # gap from hand and fingers to other objects
 
 
+def body_grasp_height(scene: Scene, obj: str) -> float:
+    """Where a body grasp holds ``obj``: mid-height (at most 4 cm up), but high enough on a
+    tall object to keep the palm clear of its top and on a flat one to keep the fingertips
+    off the table."""
+    g = scene.gripper
+    box = scene.world_box(obj)
+    height = box.size[2]
+    return box.lo[2] + max(g.fingertip_below_site + 0.001, min(height / 2, 0.04),
+                           height - g.finger_depth)
+
+
 def choose_grasp(scene: Scene, obj: str, z_grasp: float) -> GraspChoice:
     """Closing direction across the object's narrow side, turned or shifted if the palm would
     hit a neighbour.

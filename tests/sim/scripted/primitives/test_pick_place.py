@@ -133,3 +133,37 @@ def test_objects_sharing_a_region_get_spots_their_footprints_apart(task, contain
         assert gap >= SPOT_GAP - 1e-6
         for s in spots:
             assert (s[:2] > box.lo[:2]).all() and (s[:2] < box.hi[:2]).all()
+
+
+def test_the_hand_comes_down_past_tall_neighbours_not_through_them():
+    """libero_10 task 1, init 0: approaching 6 cm above the grasp of the 2 cm cream cheese box,
+    the fingers toppled the 13 cm milk carton beside it. The hand now waits above the carton's
+    top; and a way that would sweep the fingers through a basket's rim (libero_10/7, from the
+    basket just filled to the next object) first rises over it."""
+    from vivla.sim.env import EnvSpec, LiberoEnv
+    from vivla.sim.scripted.grasps import body_grasp_height
+    from vivla.sim.scripted.primitives.pick_place import (
+        APPROACH_CLEAR,
+        approach_height,
+        over_height,
+    )
+    from vivla.sim.scripted.scene import Scene
+
+    with LiberoEnv(EnvSpec("libero_10", 1, cameras=("agentview",), image_size=64)) as env:
+        env.reset(init_state_index=0, seed=0, settle_steps=10)
+        scene = Scene(env)
+        tip = scene.gripper.fingertip_below_site
+        cheese = scene.world_box("cream_cheese_1")
+        grasp = np.array([*cheese.center[:2], body_grasp_height(scene, "cream_cheese_1")])
+        milk_top = scene.world_box("milk_1").hi[2]
+        wait = grasp[2] + approach_height(scene, "cream_cheese_1", grasp)
+        assert wait - tip >= milk_top + APPROACH_CLEAR - 1e-9
+        assert wait - grasp[2] > 0.06   # higher than the approach that toppled the carton
+
+        basket = scene.world_box("basket_1")
+        in_basket = np.array([*basket.center[:2], basket.hi[2] - 0.05])
+        above = grasp + np.array([0.0, 0.0, 0.06])
+        rise = over_height(scene, "cream_cheese_1", in_basket, above)
+        assert rise is not None and rise - tip >= basket.hi[2] + APPROACH_CLEAR - 1e-9
+        high = np.array([0.0, 0.0, 0.9])   # high above everything: the straight way is clear
+        assert over_height(scene, "cream_cheese_1", in_basket + high, above + high) is None

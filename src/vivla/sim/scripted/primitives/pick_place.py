@@ -16,6 +16,7 @@ from vivla.sim.scripted.geometry import (
 from vivla.sim.scripted.grasps import (
     RIM_GRIP_DEPTH,
     RIM_GRIP_SLACK,
+    body_grasp_height,
     choose_grasp,
     choose_knob_grasp,
     choose_rim_grasp,
@@ -55,9 +56,9 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
             pos, mat = scene.body_pose(obj)
             center_local = mat.T @ (point - pos)
         else:
-            # Grasp mid-height, but high enough on tall objects to keep the palm clear of the top.
-            z_rel = max(g.fingertip_below_site + 0.001, min(height / 2, 0.04), height - g.finger_depth)
-            grasp = choose_grasp(scene, obj, box.lo[2] + z_rel)
+            z_grasp = body_grasp_height(scene, obj)
+            z_rel = z_grasp - box.lo[2]
+            grasp = choose_grasp(scene, obj, z_grasp)
         if grasp.clearance < CLEAR_OK:
             ctx.failures.append(f"grasp of {obj} has only {grasp.clearance:.3f} m clearance")
         yaw, width = grasp.yaw, grasp.width
@@ -81,12 +82,21 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
         rot_yaw = scene.reachable_close_yaw(yaw, [grasp_point(), place(0.0)])
         rot = down_mat(rot_yaw)
         pre_off = p.approach_offset() + np.array([0, 0, 0.06 + 0.01 * attempt])
-        pre_off[2] = max(pre_off[2], 0.04)
+        pre_off[2] = max(pre_off[2], 0.04, approach_height(scene, obj, grasp_point()))
+        over = over_height(scene, obj, scene.eef_pos(), grasp_point() + pre_off)
+        if over is not None:
+            here = scene.eef_pos()
+            over = max(over, here[2])   # up, never down: what stands near here may be taller
+            if over > here[2] + 0.01:
+                yield Phase("rise_clear", lambda h=here, z=over, r=rot:
+                            (np.array([h[0], h[1], z]), r), GRIP_OPEN, tol=0.015, max_steps=40)
+            yield Phase("over", lambda g=grasp_point, o=pre_off, z=over, r=rot:
+                        (np.array([*(g() + o)[:2], z]), r), GRIP_OPEN, tol=0.015, max_steps=80)
         # Settle above the object so the descent starts without lateral drift.
         yield Phase("approach", lambda g=grasp_point, o=pre_off, r=rot: (g() + o, r),
                     GRIP_OPEN, tol=0.01, settle=0.004, max_steps=80)
         yield Phase("descend", lambda g=grasp_point, r=rot: (g(), r), GRIP_OPEN, tol=0.006,
-                    speed=0.6, align_xy=0.004, max_steps=50)
+                    speed=0.6, align_xy=0.004, max_steps=max(50, round(pre_off[2] / 0.06 * 50)))
         hold = scene.eef_pos()
         last = [scene.finger_qpos()]
 
@@ -151,6 +161,42 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
     yield Phase("release", lambda: (here, rot), GRIP_OPEN, tol=0.0, min_steps=6, max_steps=6)
     yield Phase("retreat", lambda: (here + np.array([0, 0, 0.08]), rot), GRIP_OPEN, tol=0.02,
                 max_steps=30)
+
+
+APPROACH_CLEAR = 0.02   # the fingertips come down this far above a neighbour's top
+
+
+def approach_height(scene: Scene, obj: str, point: np.ndarray) -> float:
+    """How far above the grasp point the hand must wait so that its fingertips come down past
+    the neighbours within the palm's reach instead of sweeping through them on the way
+    (libero_10/1: approaching 6 cm above a 2 cm cream cheese box, the fingers toppled the
+    13 cm milk carton 3 cm beside it)."""
+    g = scene.gripper
+    reach = g.hand_half[0]
+    tops = [scene.world_box(o).hi[2] for o in scene.object_names()
+            if o != obj and _min_dist(footprint(scene, o), point[None, :2]) < reach]
+    return max(tops, default=-np.inf) + APPROACH_CLEAR + g.fingertip_below_site - point[2]
+
+
+def over_height(scene: Scene, obj: str, start: np.ndarray, end: np.ndarray) -> float | None:
+    """The height to rise to before going from ``start`` to ``end`` (grip-site positions) so
+    that the fingertips pass APPROACH_CLEAR above every other object within the palm's reach of
+    the way; None if the straight way is clear (libero_10/7: from the basket it had just
+    filled, the straight way down to the cream cheese swept the fingers through the basket's
+    rim and toppled it)."""
+    g = scene.gripper
+    reach = g.hand_half[0]
+    others = [(footprint(scene, o), scene.world_box(o).hi[2])
+              for o in scene.object_names() if o != obj]
+    need = None
+    for t in np.linspace(0.0, 1.0, 21):
+        at = start + t * (end - start)
+        for pts, top in others:
+            if top + APPROACH_CLEAR > at[2] - g.fingertip_below_site and \
+                    _min_dist(pts, at[None, :2]) < reach:
+                z = top + APPROACH_CLEAR + g.fingertip_below_site
+                need = z if need is None else max(need, z)
+    return need
 
 
 # ----------------------------------------------------------------------------------------
