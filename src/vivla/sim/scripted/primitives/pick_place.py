@@ -86,7 +86,8 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
         over = over_height(scene, obj, scene.eef_pos(), grasp_point() + pre_off)
         if over is not None:
             here = scene.eef_pos()
-            over = max(over, here[2])   # up, never down: what stands near here may be taller
+            # Above both ends too: the flat way then clears whatever the straight one cleared.
+            over = max(over, here[2], (grasp_point() + pre_off)[2])
             if over > here[2] + 0.01:
                 yield Phase("rise_clear", lambda h=here, z=over, r=rot:
                             (np.array([h[0], h[1], z]), r), GRIP_OPEN, tol=0.015, max_steps=40)
@@ -170,7 +171,8 @@ def approach_height(scene: Scene, obj: str, point: np.ndarray) -> float:
     """How far above the grasp point the hand must wait so that its fingertips come down past
     the neighbours within the palm's reach instead of sweeping through them on the way
     (libero_10/1: approaching 6 cm above a 2 cm cream cheese box, the fingers toppled the
-    13 cm milk carton 3 cm beside it)."""
+    13 cm milk carton 3 cm beside it). Movable objects only: fixtures (a cabinet over a
+    drawer) would lift it above what it must reach into."""
     g = scene.gripper
     reach = g.hand_half[0]
     tops = [scene.world_box(o).hi[2] for o in scene.object_names()
@@ -183,7 +185,7 @@ def over_height(scene: Scene, obj: str, start: np.ndarray, end: np.ndarray) -> f
     that the fingertips pass APPROACH_CLEAR above every other object within the palm's reach of
     the way; None if the straight way is clear (libero_10/7: from the basket it had just
     filled, the straight way down to the cream cheese swept the fingers through the basket's
-    rim and toppled it)."""
+    rim and toppled it). Movable objects only, as in ``approach_height``."""
     g = scene.gripper
     reach = g.hand_half[0]
     others = [(footprint(scene, o), scene.world_box(o).hi[2])
@@ -266,9 +268,10 @@ def spot_in(scene: Scene, region: str, place: Callable[[float], np.ndarray], obj
     The row runs along the region's side on which the objects need the least room (the longer
     side, y if square, when both need the same), spaced by their footprints with equal gaps at
     least SPOT_GAP wide. In a container (``contain``) the row is squeezed to keep every
-    footprint inside the region, its walls; on a surface only the centres must stay inside
-    (LIBERO's ``on`` checks an object's position against the region, and two moka pots on a
-    15 cm stove need 17 cm side by side).
+    footprint inside the region, its walls, even if they then touch; on a surface only the
+    centres must stay inside, SPOT_MARGIN from its edge, which comes before the gap (LIBERO's
+    ``on`` checks an object's position against the region, and two moka pots on a 15 cm stove
+    need 17 cm side by side).
     """
     size = scene.region_box(region).size
     axes = [np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])]
