@@ -52,6 +52,25 @@ def test_a_rim_pinch_holds_the_bowl_as_it_lifts():
         assert not any("missed" in f for f in demo.ctx.failures), demo.ctx.failures
 
 
+def test_a_mug_held_by_its_rim_counts_as_lifted_though_it_tilts():
+    """libero_10 task 4 with the UR5e, the demos stage's attempt 0: the Robotiq pinches the
+    white and yellow mug's rim and the mug tilts about 20 deg as it lifts, its bottom rising
+    half as far as the hand; judged by its bottom, each of three grasps "missed" (700 steps)."""
+    from vivla.config import DemoNoiseParams
+    from vivla.data.sources.scripted_demos import attempt_seed
+    from vivla.sim.env import EnvSpec, LiberoEnv
+    from vivla.sim.scripted import ScriptedDemonstrator, run_demo
+
+    seed = attempt_seed(0, "libero_10", 4, 0, "UR5e")
+    with LiberoEnv(EnvSpec("libero_10", 4, robot="UR5e", cameras=("agentview",),
+                           image_size=64)) as env:
+        demo = ScriptedDemonstrator(env, DemoNoiseParams(), np.random.default_rng(seed))
+        result = run_demo(env, demo, init_state_index=0, seed=seed, max_steps=500,
+                          post_success_steps=30, steps_per_extra_primitive=100)
+        assert result.success and env.check_success()
+        assert not any("missed" in f for f in demo.ctx.failures), demo.ctx.failures
+
+
 def test_a_bowl_is_released_just_above_the_plates_floor():
     """libero_spatial task 7 with the UR5e, the demos stage's attempt 0: released 1.5 cm above
     the plate's rim (2.6 cm above its floor) the bowl landed tilted 7 deg on the rim, half off

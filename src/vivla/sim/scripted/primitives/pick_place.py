@@ -110,6 +110,7 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
         yield Phase("grasp", lambda h=hold, r=rot: (h, r), GRIP_CLOSE, tol=0.0, min_steps=5,
                     max_steps=14, until=fingers_stopped)
         eef0, bottom0 = scene.eef_pos(), scene.world_box(obj).lo[2]
+        origin0 = scene.body_pose(obj)[0][2]
         hang = eef0[2] - bottom0
         carry_z = max(scene.obstacle_top(obj), rim_z) + 0.03 + hang
         # Always up: an object picked from high up (a cabinet top) may be carried lower.
@@ -117,7 +118,9 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
         yield Phase("lift", lambda t=lift_to, r=rot: (t, r), GRIP_CLOSE, tol=0.015,
                     speed=0.7, max_steps=40)
         rise_eef = scene.eef_pos()[2] - eef0[2]
-        rise_obj = scene.world_box(obj).lo[2] - bottom0
+        # The object's origin, not its lowest point: a mug pinched by the rim hangs from it and
+        # tilts as it lifts (UR5e libero_10/4: 20 deg, its bottom rose 2.5 cm for the hand's 4.8).
+        rise_obj = scene.body_pose(obj)[0][2] - origin0
         if rise_eef > 0.02 and rise_obj > 0.6 * rise_eef:
             break
         ctx.failures.append(f"grasp {attempt} of {obj} missed")
