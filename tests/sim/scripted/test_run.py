@@ -45,6 +45,44 @@ class _PlanOf:
         return action
 
 
+class _SucceedsAt(_StillEnv):
+    """LIBERO's success from the ``at``-th step on."""
+
+    def __init__(self, at):
+        self.at, self.n = at, 0
+
+    def reset(self, init_state_index, seed, settle_steps):
+        self.n = 0
+        return self._obs()
+
+    def step(self, action):
+        self.n += 1
+        return self._obs(), self.n >= self.at
+
+
+class _HoldsFor(_PlanOf):
+    """One primitive whose gripper stays closed for its first ``closed`` actions."""
+
+    def __init__(self, closed):
+        super().__init__(1)
+        self.closed, self.k = closed, 0
+
+    def act(self):
+        self.k += 1
+        return np.array([0, 0, 0, 0, 0, 0, 1.0 if self.k <= self.closed else -1.0], np.float32)
+
+
+@pytest.mark.parametrize(("closed", "steps"), [(10, 30), (35, 45), (200, 60)])
+def test_the_steps_after_success_count_from_the_release(closed, steps):
+    """Success at step 20, 10 post-success steps: they start at the release when the object is
+    still held then (35: 45 steps, not 30), and never past the step limit's end (50 + 10)."""
+    from vivla.sim.scripted import run_demo
+
+    r = run_demo(_SucceedsAt(20), _HoldsFor(closed), init_state_index=0, seed=0, max_steps=50,
+                 post_success_steps=10)
+    assert r.success and r.steps == steps
+
+
 @pytest.mark.parametrize(("primitives", "steps"), [(1, 50), (2, 60), (3, 70)])
 def test_the_step_limit_grows_with_each_primitive_past_the_first(primitives, steps):
     from vivla.sim.scripted import run_demo
@@ -89,8 +127,10 @@ def test_recording_continues_after_success_through_the_release(env):
     longer = run_demo(env, ScriptedDemonstrator(env, rng=np.random.default_rng(1)),
                       init_state_index=1, seed=1, max_steps=280, post_success_steps=30)
     assert first.success and longer.success and env.check_success()
-    # Same trajectory up to the first success (deterministic), then up to 30 more steps.
-    assert first.steps < longer.steps <= first.steps + 30
+    # Same trajectory up to the first success (deterministic), then up to 30 more steps after
+    # the later of the success and the release.
+    released = int(np.nonzero(longer.actions[:, 6] == 1.0)[0].max()) + 1
+    assert first.steps < longer.steps <= max(first.steps, released) + 30
     np.testing.assert_array_equal(longer.actions[:first.steps], first.actions)
     assert longer.actions[-1, 6] == -1.0  # the gripper was opened: the object was released
 
