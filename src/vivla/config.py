@@ -121,9 +121,9 @@ class DemosParams(StrictModel):
         default=100, description="Added to the step limit for each primitive of the plan past "
         "the first (e.g. move a bowl aside, open the drawer, then place: 2 x this).")
     post_success_steps: Annotated[int, Field(ge=0)] = Field(
-        default=30, description="Steps recorded after LIBERO's first success, counted from the "
-        "release when the object is still held then (release, retreat); the goal must still "
-        "hold at the end.")
+        default=30, description="Steps recorded after LIBERO's first success (release, retreat), "
+        "counted from the last closed-gripper step if it comes later (the object is often still "
+        "held when success fires); the goal must still hold at the end.")
     attempt_timeout_s: PosFloat | None = Field(
         default=1800.0, description="An attempt still running after this many seconds is "
         "stopped and recorded as failed with that reason (a hung planner or simulator); null: "

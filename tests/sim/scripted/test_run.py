@@ -74,8 +74,9 @@ class _HoldsFor(_PlanOf):
 
 @pytest.mark.parametrize(("closed", "steps"), [(10, 30), (35, 45), (200, 60)])
 def test_the_steps_after_success_count_from_the_release(closed, steps):
-    """Success at step 20, 10 post-success steps: they start at the release when the object is
-    still held then (35: 45 steps, not 30), and never past the step limit's end (50 + 10)."""
+    """Success at step 20, 10 post-success steps: they start after the last closed-gripper step
+    when the object is still held then (35: 45 steps, not 30); a grip held to the end stops at
+    the step limit plus them (50 + 10)."""
     from vivla.sim.scripted import run_demo
 
     r = run_demo(_SucceedsAt(20), _HoldsFor(closed), init_state_index=0, seed=0, max_steps=50,
@@ -128,9 +129,9 @@ def test_recording_continues_after_success_through_the_release(env):
                       init_state_index=1, seed=1, max_steps=280, post_success_steps=30)
     assert first.success and longer.success and env.check_success()
     # Same trajectory up to the first success (deterministic), then up to 30 more steps after
-    # the later of the success and the release.
-    released = int(np.nonzero(longer.actions[:, 6] == 1.0)[0].max()) + 1
-    assert first.steps < longer.steps <= max(first.steps, released) + 30
+    # the later of the success and the last closed-gripper step.
+    last_closed = int(np.nonzero(longer.actions[:, 6] == 1.0)[0].max()) + 1
+    assert first.steps < longer.steps <= max(first.steps, last_closed) + 30
     np.testing.assert_array_equal(longer.actions[:first.steps], first.actions)
     assert longer.actions[-1, 6] == -1.0  # the gripper was opened: the object was released
 

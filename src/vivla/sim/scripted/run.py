@@ -33,8 +33,8 @@ def run_demo(env: LiberoEnv, demonstrator: ScriptedDemonstrator, init_state_inde
     LIBERO's success usually fires while the object is still held (its centre is
     already inside the target region), so with ``post_success_steps > 0`` the
     plan goes on (release, retreat) for at most that many steps after the later of the
-    success and the last closed-gripper step (within ``max_steps``), and the episode
-    counts as a success only if the goal still holds at its end.
+    success and the last closed-gripper step (in all at most ``max_steps`` plus them), and
+    the episode counts as a success only if the goal still holds at its end.
 
     The demonstrator's perturbations come from its own generator (``rng`` at
     construction), not from ``seed``, which seeds the environment.
@@ -47,7 +47,7 @@ def run_demo(env: LiberoEnv, demonstrator: ScriptedDemonstrator, init_state_inde
     states, actions, perturbed = [], [], []
     success = False
     succeeded_at = None
-    last_closed = 0   # the last step within max_steps whose gripper command was closed
+    last_closed = 0   # the last step whose gripper command was closed
     for _ in range(max_steps + post_success_steps):
         if succeeded_at is None and len(actions) >= max_steps:
             break
@@ -59,12 +59,13 @@ def run_demo(env: LiberoEnv, demonstrator: ScriptedDemonstrator, init_state_inde
         sent = demonstrator.executed(action)
         perturbed.append(sent is not action)
         obs, success = env.step(sent)
-        if action[6] == GRIP_CLOSE and len(actions) <= max_steps:
+        if action[6] == GRIP_CLOSE:
             last_closed = len(actions)
         if success and succeeded_at is None:
             succeeded_at = len(actions)
-        # The post-success steps count from the release: success often fires while the object
-        # is still held (UR5e libero_10/8: 30 steps after it, the pot was still being lowered).
+        # The post-success steps count from the last closed-gripper step if it comes later:
+        # success often fires while the object is still held (UR5e libero_10/8: 30 steps after
+        # it, the pot was still being lowered). Closed also means a fist that pushes.
         if succeeded_at is not None and (
                 demonstrator.done
                 or len(actions) - max(succeeded_at, last_closed) >= post_success_steps):
