@@ -23,7 +23,7 @@ from vivla.human2robot.contact import contact_intervals
 from vivla.human2robot.demo_format import HumanDemo, HumanDemoMeta
 from vivla.human2robot.hand import BONES, FINGER_RADIUS, WRIST, pinch_keypoints
 from vivla.sim.env import LiberoEnv
-from vivla.sim.scripted import ScriptedDemonstrator
+from vivla.sim.scripted import EpisodeClock, ScriptedDemonstrator
 from vivla.sim.scripted.scene import Scene
 
 CAMERA = "agentview"
@@ -146,8 +146,7 @@ def record_human_demo(env: LiberoEnv, init_state_index: int, seed: int,
     """A synthetic human demonstration of the env's task from one init state, and whether the
     scripted demonstrator behind it succeeded (a failed one is no demonstration). After
     LIBERO's success (the object usually still held) the hand goes on to let go and retreat
-    for at most ``params.post_success_steps``; the goal must still hold at the end."""
-    max_steps, post_success_steps = params.max_steps, params.post_success_steps
+    as ``run_demo``'s episodes do (``EpisodeClock``); the goal must still hold at the end."""
     env.reset(init_state_index=init_state_index, seed=seed, settle_steps=settle_steps)
     demo = ScriptedDemonstrator(env, rng=np.random.default_rng(seed))
     demo.reset()
@@ -166,11 +165,9 @@ def record_human_demo(env: LiberoEnv, init_state_index: int, seed: int,
                     and "finger" in (scene.model.geom(g).name or "")}
     grasped_geoms = set(scene.collision_geoms(grasped).tolist())
     keypoints, poses, frames, touching, grip_pos, grip_rot, opening = [], [], [], [], [], [], []
-    success, succeeded_at = False, None
+    success, clock = False, EpisodeClock(params.max_steps, params.post_success_steps)
     try:
-        for step in range(max_steps + post_success_steps):
-            if succeeded_at is None and step >= max_steps:
-                break
+        while clock.may_act():
             pos, rot = scene.eef_pos(), scene.eef_mat()
             aperture = float(np.abs(scene.finger_qpos()).sum()) + 2 * FINGER_RADIUS
             kp = pinch_keypoints(pos, rot, aperture, rng, size=size, noise_m=params.keypoint_noise_m)
@@ -184,10 +181,10 @@ def record_human_demo(env: LiberoEnv, init_state_index: int, seed: int,
             grip_pos.append(pos)
             grip_rot.append(rot)
             opening.append(aperture)
-            _, success = env.step(demo.act())
-            if success and succeeded_at is None:
-                succeeded_at = step
-            if succeeded_at is not None and (demo.done or step - succeeded_at >= post_success_steps):
+            action = demo.act()
+            _, success = env.step(action)
+            clock.record(action, success)
+            if clock.over(demo.done):
                 break
     finally:
         renderer.close()

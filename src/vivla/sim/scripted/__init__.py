@@ -22,13 +22,13 @@ Layers, each module importing only those above it in this list:
 - ``primitives``: ``pick_place``, ``push``, ``articulation`` (drawers, doors, knobs), side by side
 - ``planner``: ``plan_goal``, from the BDDL goal to primitives
 - ``controller``: ``ScriptedDemonstrator``, the waypoint controller
-- ``run``: ``run_demo`` and its ``DemoResult``
+- ``run``: ``run_demo``, its ``DemoResult`` and ``EpisodeClock`` (when an episode ends)
 """
 
 from vivla.sim.scripted.controller import ScriptedDemonstrator
 from vivla.sim.scripted.phases import EpisodeParams, Phase, PlanContext
 from vivla.sim.scripted.planner import plan_goal
-from vivla.sim.scripted.run import DemoResult, run_demo
+from vivla.sim.scripted.run import DemoResult, EpisodeClock, run_demo
 from vivla.sim.scripted.scene import (
     GRIPPER_GEOMETRY,
     PANDA,
@@ -44,6 +44,7 @@ __all__ = [
     "PANDA",
     "ROBOTIQ_85",
     "DemoResult",
+    "EpisodeClock",
     "EpisodeParams",
     "GripperGeometry",
     "Phase",

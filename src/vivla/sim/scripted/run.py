@@ -13,6 +13,37 @@ from vivla.sim.scripted.scene import GRIP_CLOSE
 
 
 @dataclass
+class EpisodeClock:
+    """When a scripted episode ends: at ``max_steps`` without LIBERO's success; after it, once
+    the plan is done or ``post_success_steps`` have passed since the later of the success and
+    the last closed-gripper step. Success often fires while the object is still held (UR5e
+    libero_10/8: 30 steps after it the pot was still being lowered); closed is also a fist
+    that pushes. In all at most ``max_steps + post_success_steps`` steps."""
+
+    max_steps: int
+    post_success_steps: int = 0
+    steps: int = 0
+    succeeded_at: int | None = None
+    last_closed: int = 0
+
+    def may_act(self) -> bool:
+        limit = self.max_steps if self.succeeded_at is None else self.max_steps + self.post_success_steps
+        return self.steps < limit
+
+    def record(self, action: np.ndarray, success: bool) -> None:
+        """One step was taken with ``action``; ``success`` is LIBERO's after it."""
+        self.steps += 1
+        if action[6] == GRIP_CLOSE:
+            self.last_closed = self.steps
+        if success and self.succeeded_at is None:
+            self.succeeded_at = self.steps
+
+    def over(self, plan_done: bool) -> bool:
+        return self.succeeded_at is not None and (
+            plan_done or self.steps - max(self.succeeded_at, self.last_closed) >= self.post_success_steps)
+
+
+@dataclass
 class DemoResult:
     frames: dict[str, np.ndarray]   # camera -> (T, H, W, 3) uint8, observation before action t
     states: np.ndarray              # (T, 8) float32
@@ -32,9 +63,8 @@ def run_demo(env: LiberoEnv, demonstrator: ScriptedDemonstrator, init_state_inde
 
     LIBERO's success usually fires while the object is still held (its centre is
     already inside the target region), so with ``post_success_steps > 0`` the
-    plan goes on (release, retreat) for at most that many steps after the later of the
-    success and the last closed-gripper step (in all at most ``max_steps`` plus them), and
-    the episode counts as a success only if the goal still holds at its end.
+    plan goes on (release, retreat) as ``EpisodeClock`` says, and the episode counts as a
+    success only if the goal still holds at its end.
 
     The demonstrator's perturbations come from its own generator (``rng`` at
     construction), not from ``seed``, which seeds the environment.
@@ -46,11 +76,8 @@ def run_demo(env: LiberoEnv, demonstrator: ScriptedDemonstrator, init_state_inde
     frames: dict[str, list[np.ndarray]] = {cam: [] for cam in obs["images"]}
     states, actions, perturbed = [], [], []
     success = False
-    succeeded_at = None
-    last_closed = 0   # the last step whose gripper command was closed
-    for _ in range(max_steps + post_success_steps):
-        if succeeded_at is None and len(actions) >= max_steps:
-            break
+    clock = EpisodeClock(max_steps, post_success_steps)
+    while clock.may_act():
         action = demonstrator.act()
         for cam, img in obs["images"].items():
             frames[cam].append(img)
@@ -59,16 +86,8 @@ def run_demo(env: LiberoEnv, demonstrator: ScriptedDemonstrator, init_state_inde
         sent = demonstrator.executed(action)
         perturbed.append(sent is not action)
         obs, success = env.step(sent)
-        if action[6] == GRIP_CLOSE:
-            last_closed = len(actions)
-        if success and succeeded_at is None:
-            succeeded_at = len(actions)
-        # The post-success steps count from the last closed-gripper step if it comes later:
-        # success often fires while the object is still held (UR5e libero_10/8: 30 steps after
-        # it, the pot was still being lowered). Closed also means a fist that pushes.
-        if succeeded_at is not None and (
-                demonstrator.done
-                or len(actions) - max(succeeded_at, last_closed) >= post_success_steps):
+        clock.record(action, success)
+        if clock.over(demonstrator.done):
             break
     steps = len(actions)
     h = w = env.spec.image_size
