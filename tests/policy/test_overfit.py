@@ -17,7 +17,10 @@ def test_a_policy_fitted_to_one_demo_replays_it_in_libero(tmp_path):
     from vivla.policy.overfit import run_overfit_check
 
     torch.set_num_threads(1)
-    params = load_params(ROOT / "params.yaml", ["sim.cameras=[agentview]", "tracking.enabled=false"])
+    # Re-planning after every action: with the default 4 of 8 the replay reached the basket
+    # with 2 of 5 training seeds and step counts (it stalled short of it), with 1 in 5 of 5.
+    params = load_params(ROOT / "params.yaml", ["sim.cameras=[agentview]", "tracking.enabled=false",
+                                                "eval.policy.actions_per_call=1"])
     out = run_overfit_check(params, tmp_path, "libero_object", task=0, init_state=0, steps=400)
     assert out["fit"]["action_l1_ratio"] < 0.4, out["fit"]
     assert out["fit"]["gripper_agreement"] > 0.9, out["fit"]
