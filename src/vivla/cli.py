@@ -10,6 +10,7 @@
     vivla data export-lerobot STORE --out DIR          store -> LeRobot v3.0 dataset
     vivla robot run SESSION.yaml --model DIR | --policy scripted|random   real-robot session
     vivla robot report DIR        rewrite a session's report from its trial records
+    vivla demos-coverage FILE.jsonl   every demos attempt, outcomes only (resumes FILE)
 """
 
 from __future__ import annotations
@@ -51,6 +52,10 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--out", default=None, help="PNG path for 'sheet' (default: STORE.png)")
     _add_data_io_parsers(data_sub)
     _add_robot_parsers(sub)
+    p = sub.add_parser("demos-coverage", help="the demos stage's attempts without cameras, every "
+                       "one of max_attempts_per_task, outcomes appended to FILE (resumed)")
+    p.add_argument("records", metavar="FILE.jsonl",
+                   help="attempt records; the table goes to FILE.md, the summary to FILE.json")
     return parser
 
 
@@ -85,6 +90,19 @@ def _run_robot(args: argparse.Namespace, root: Path) -> int:
         return 1
     print(json.dumps({k: v for k, v in metrics.items() if not isinstance(v, (dict, list))},
                      indent=2))
+    return 0
+
+
+def _run_coverage(args: argparse.Namespace, root: Path) -> int:
+    from vivla.data.sources.demos_coverage import CoverageError, run_coverage
+
+    try:
+        metrics = run_coverage(load_params(args.params, args.set), root, Path(args.records))
+    except CoverageError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    print(Path(args.records).with_suffix(".md").read_text(), end="")
+    print(f"{metrics['attempts']} attempts, success rate {metrics['success_rate']:.3f}")
     return 0
 
 
@@ -212,6 +230,8 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.command == "robot":
             return _run_robot(args, root)
+        if args.command == "demos-coverage":
+            return _run_coverage(args, root)
         if args.command == "data" and args.action in DATA_IO_ACTIONS:
             return _run_data_io(args)
         if args.command == "data":

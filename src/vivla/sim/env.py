@@ -210,6 +210,10 @@ class LiberoEnv:
     def check_success(self) -> bool:
         return bool(self._env.check_success())
 
+    @property
+    def closed(self) -> bool:
+        return getattr(self, "_env", None) is None
+
     def close(self) -> None:
         env, self._env = getattr(self, "_env", None), None
         if env is not None:

@@ -16,7 +16,7 @@ import time
 import zlib
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from tqdm import tqdm
@@ -27,7 +27,10 @@ from vivla.data import schema
 from vivla.data.contact_sheet import contact_sheet
 from vivla.data.episode import Episode
 from vivla.data.store import EpisodeStoreWriter
-from vivla.sim.env import EnvSpec
+from vivla.sim.env import EnvSpec, LiberoEnv
+
+if TYPE_CHECKING:
+    from vivla.sim.scripted import DemoResult
 
 N_INIT_STATES = 50
 
@@ -82,9 +85,7 @@ def attempt_key(robot: str, suite: str, task: int, attempt: int) -> str:
 
 def record_task(job: TaskJob) -> list[AttemptRecord]:
     """Worker entry point: attempts for one task until enough successes."""
-    from vivla.sim.env import LiberoEnv
-    from vivla.sim.scripted import ScriptedDemonstrator, UnsupportedTaskError, run_demo
-    from vivla.sim.workers import require_main_thread, time_limit
+    from vivla.sim.workers import require_main_thread
 
     if job.attempt_timeout_s is not None:   # before the attempts: inside one it would be recorded
         require_main_thread("demos.attempt_timeout_s")
@@ -105,46 +106,18 @@ def record_task(job: TaskJob) -> list[AttemptRecord]:
                 records.append(rec)
                 successes += rec.success
                 continue
-        if env is None:  # built lazily: a fully resumed task needs no simulator
+        if env is None or env.closed:  # built lazily: a fully resumed task needs no simulator
             env = LiberoEnv(job.spec)
-        seed = attempt_seed(job.seed, suite, task, k, job.spec.robot)
-        init_index = (job.first_init_state + k) % N_INIT_STATES
-        noise = attempt_noise(job.noise, job.role, k)
-        demo = ScriptedDemonstrator(env, noise, np.random.default_rng(seed))
-        try:
-            with time_limit(job.attempt_timeout_s, f"attempt {key}"):
-                result = run_demo(env, demo, init_state_index=init_index, seed=seed,
-                                  max_steps=job.max_steps, settle_steps=job.settle_steps,
-                                  post_success_steps=job.post_success_steps,
-                                  steps_per_extra_primitive=job.steps_per_extra_primitive)
-        except UnsupportedTaskError as err:
-            # Planning failed before the first step: cheap, and it can depend on the initial
-            # state (e.g. which side of a moka pot is free), so the next attempt still runs.
-            rec = AttemptRecord(key, job.spec.robot, suite, task, k, init_index, seed, False, 0,
-                                0.0, error=f"unsupported task: {err}")
-            write_json_atomic(rec_path, asdict(rec))
-            records.append(rec)
-            continue
-        except Exception as err:  # a simulator error or a timeout fails this attempt only
-            rec = AttemptRecord(key, job.spec.robot, suite, task, k, init_index, seed, False, 0,
-                                0.0, error=f"{type(err).__name__}: {err}")
-            write_json_atomic(rec_path, asdict(rec))
-            records.append(rec)
-            env.close()
-            env = None
-            continue
-        rec = AttemptRecord(key, job.spec.robot, suite, task, k, init_index, seed,
-                            bool(result.success), int(result.steps), float(result.seconds),
-                            perturbed_steps=int(result.perturbed.sum()))
-        if result.success:
+        rec, result = run_attempt(job, env, k)
+        if result is not None and result.success:
             episode = Episode(
                 task=env.task.language,
                 frames={schema.CAMERA_FEATURES[c]: result.frames[c] for c in job.spec.cameras},
                 state=np.asarray(result.states, dtype=np.float32),
                 action=np.asarray(result.actions, dtype=np.float32),
                 embodiment=job.spec.robot, role=job.role, suite=suite, suite_task_index=task,
-                split="train", success=True, init_state_index=init_index, source="scripted",
-                seed=seed, perturbed_steps=int(result.perturbed.sum()),
+                split="train", success=True, init_state_index=rec.init_state_index, source="scripted",
+                seed=rec.seed, perturbed_steps=rec.perturbed_steps,
                 extra={schema.PERTURBED_KEY: result.perturbed[:, None].astype(np.int64)})
             writer.add(episode, key)
             successes += 1
@@ -153,6 +126,40 @@ def record_task(job: TaskJob) -> list[AttemptRecord]:
     if env is not None:  # one task per job: do not keep 40 simulators alive in a worker
         env.close()
     return records
+
+
+def run_attempt(job: TaskJob, env: LiberoEnv, k: int) -> tuple[AttemptRecord, DemoResult | None]:
+    """Attempt ``k`` of ``job`` in ``env`` (an env of ``job.spec``): its record and
+    its ``DemoResult``, or ``None`` if it raised. Then the record names the error, and after
+    any error but an unsupported task ``env`` is closed (a simulator error or a timeout may
+    have left it broken)."""
+    from vivla.sim.scripted import ScriptedDemonstrator, UnsupportedTaskError, run_demo
+    from vivla.sim.workers import time_limit
+
+    suite, task, robot = job.spec.suite, job.spec.task_index, job.spec.robot
+    key = attempt_key(robot, suite, task, k)
+    seed = attempt_seed(job.seed, suite, task, k, robot)
+    init_index = (job.first_init_state + k) % N_INIT_STATES
+    demo = ScriptedDemonstrator(env, attempt_noise(job.noise, job.role, k),
+                                np.random.default_rng(seed))
+    try:
+        with time_limit(job.attempt_timeout_s, f"attempt {key}"):
+            result = run_demo(env, demo, init_state_index=init_index, seed=seed,
+                              max_steps=job.max_steps, settle_steps=job.settle_steps,
+                              post_success_steps=job.post_success_steps,
+                              steps_per_extra_primitive=job.steps_per_extra_primitive)
+    except UnsupportedTaskError as err:
+        # Planning failed before the first step: cheap, and it can depend on the initial
+        # state (e.g. which side of a moka pot is free), so the next attempt still runs.
+        return AttemptRecord(key, robot, suite, task, k, init_index, seed, False, 0, 0.0,
+                             error=f"unsupported task: {err}"), None
+    except Exception as err:  # a simulator error or a timeout fails this attempt only
+        env.close()
+        return AttemptRecord(key, robot, suite, task, k, init_index, seed, False, 0, 0.0,
+                             error=f"{type(err).__name__}: {err}"), None
+    return AttemptRecord(key, robot, suite, task, k, init_index, seed, bool(result.success),
+                         int(result.steps), float(result.seconds),
+                         perturbed_steps=int(result.perturbed.sum())), result
 
 
 def task_job(params: Params, root: Path, suite: str, task: int, robot: str, role: str,
