@@ -69,7 +69,7 @@ def plan_goal(ctx: PlanContext, goal_state: list) -> list[Callable[[], Iterator[
             if not scene.has_object(obj):
                 raise UnsupportedTaskError(f"goal predicate {name!r}: {obj!r} is not a movable object")
             grip = grip_kind(scene, obj)
-            align = None
+            align, inside = None, None
             if grip is None:
                 if name == "on" and scene.has_region(target) and scene.region_owner(target) is None:
                     middle.append(lambda o=obj, t=target: push_to_region(ctx, o, t))
@@ -96,8 +96,10 @@ def plan_goal(ctx: PlanContext, goal_state: list) -> list[Callable[[], Iterator[
                 size = scene.region_box(target).size
                 if max(size[:2]) > 1.5 * min(size[:2]):   # a slot: the object's long side along it
                     align = 0.0 if size[0] > size[1] else math.pi / 2
-                rim_z = scene.world_box(owner).hi[2] if owner and scene.has_object(owner) \
-                    else scene.region_box(target).hi[2]
+                movable = owner is not None and scene.has_object(owner)
+                rim_z = scene.world_box(owner).hi[2] if movable else scene.region_box(target).hi[2]
+                # A container that moves can be lifted by fingers pressed against its walls.
+                inside = scene.region_box(target) if movable else None
             else:
                 if not (scene.has_region(target) or scene.has_object(target)):
                     raise UnsupportedTaskError(f"goal predicate 'on': unknown target {target!r}")
@@ -106,8 +108,8 @@ def plan_goal(ctx: PlanContext, goal_state: list) -> list[Callable[[], Iterator[
             row = sharing[target]
             if len(row) > 1 and scene.has_region(target):
                 place = spot_in(scene, target, place, row, row.index(obj), contain=name == "in")
-            middle.append(lambda o=obj, pl=place, r=rim_z, g=grip, a=align:
-                          pick_and_place(ctx, o, pl, r, grip=g, align=a))
+            middle.append(lambda o=obj, pl=place, r=rim_z, g=grip, a=align, i=inside:
+                          pick_and_place(ctx, o, pl, r, grip=g, align=a, inside=i))
         else:
             raise UnsupportedTaskError(f"goal predicate {name!r} is not supported: {pred}")
     return first + middle + last

@@ -71,6 +71,45 @@ def test_a_mug_held_by_its_rim_counts_as_lifted_though_it_tilts():
         assert not any("missed" in f for f in demo.ctx.failures), demo.ctx.failures
 
 
+def test_the_robotiq_opens_above_a_basket_it_is_wider_than():
+    """libero_10 task 1 with the UR5e, the demos stage's attempt 2 (init state 2): opened 4 cm
+    below the rim, the Robotiq's fingers (15 cm across when open) pressed both walls of the
+    basket (12 cm inside) and the retreat carried the basket, the cream cheese in it, 18 cm up
+    and over onto the butter; LIBERO's success fired there and did not hold (260 steps)."""
+    from vivla.config import DemoNoiseParams
+    from vivla.data.sources.scripted_demos import attempt_seed
+    from vivla.sim.env import EnvSpec, LiberoEnv
+    from vivla.sim.scripted import ScriptedDemonstrator, run_demo
+    from vivla.sim.scripted.scene import Scene
+
+    seed = attempt_seed(0, "libero_10", 1, 2, "UR5e")
+    with LiberoEnv(EnvSpec("libero_10", 1, robot="UR5e", cameras=(), image_size=32)) as env:
+        heights = []
+        step = env.step
+
+        def step_and_measure(action):
+            out = step(action)
+            heights.append(Scene(env).body_pose("basket_1")[0][2])
+            return out
+
+        env.step = step_and_measure
+        demo = ScriptedDemonstrator(env, DemoNoiseParams(), np.random.default_rng(seed))
+        result = run_demo(env, demo, init_state_index=2, seed=seed, max_steps=600,
+                          post_success_steps=30, steps_per_extra_primitive=100)
+        assert max(heights) - heights[0] < 0.01   # before: 0.178 m
+        assert result.success and env.check_success()
+
+
+def test_width_across_a_box():
+    from vivla.sim.scripted.primitives.pick_place import width_across
+    from vivla.sim.scripted.scene import Box
+
+    box = Box(np.zeros(3), np.array([0.12, 0.10, 0.1]))
+    assert width_across(box, np.array([1.0, 0.0, 0.0])) == pytest.approx(0.12)
+    assert width_across(box, np.array([0.0, -2.0, 0.0])) == pytest.approx(0.10)
+    assert width_across(box, np.array([1.0, 1.0, 0.0])) == pytest.approx(0.10 * math.sqrt(2))
+
+
 def test_a_bowl_is_released_just_above_the_plates_floor():
     """libero_spatial task 7 with the UR5e, the demos stage's attempt 0: released 1.5 cm above
     the plate's rim (2.6 cm above its floor) the bowl landed tilted 7 deg on the rim, half off

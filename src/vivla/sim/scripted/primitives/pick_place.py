@@ -27,7 +27,7 @@ from vivla.sim.scripted.scene import GRIP_CLOSE, GRIP_OPEN, Box, Scene, down_mat
 
 def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarray],
                    rim_z: float, retries: int = 2, grip: str = "body",
-                   align: float | None = None) -> Iterator[Phase]:
+                   align: float | None = None, inside: Box | None = None) -> Iterator[Phase]:
     """Top-down grasp of ``obj``, carry above obstacles, lower and release.
 
     ``place(hang)`` gives the grip-site release position for an object hanging
@@ -36,7 +36,8 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
     "body" straddles the object, "rim" pinches the wall of a bowl or mug, "knob"
     holds a small part on top of a wide object (a lid's knob). ``align``: a world
     angle the object's long horizontal side is turned to (mod pi) before it is
-    lowered, for narrow compartments.
+    lowered, for narrow compartments. ``inside``: the container's inside (its region), which
+    the fingers must fit across when they open below its rim.
     """
     scene, p = ctx.scene, ctx.params
     g = scene.gripper
@@ -155,6 +156,11 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
                 GRIP_CLOSE, tol=0.015, max_steps=90)
     # Keep the palm (much wider than a basket) above the rim; the object hangs below it.
     lowest_grip_z = rim_z - g.hand_bottom + 0.01
+    if inside is not None and 2 * g.finger_span[1] > width_across(inside, rot[:, 0]):
+        # Opened below the rim, the fingers would press both walls and the retreat would lift
+        # the container (UR5e libero_10/1: the Robotiq's 15 cm across a 12 cm basket carried
+        # it off with the cream cheese): they open above the rim and the object drops.
+        lowest_grip_z = max(lowest_grip_z, rim_z + g.fingertip_below_site + 0.01)
 
     def lowered():
         t = place(hang) - held
@@ -257,6 +263,13 @@ def on_place(scene: Scene, target: str) -> Callable[[float], np.ndarray]:
 
 SPOT_GAP = 0.01      # the least room between the footprints of objects sharing a region
 SPOT_MARGIN = 0.01   # on a surface, how far inside the region's edge a centre must stay
+
+
+def width_across(box: Box, axis: np.ndarray) -> float:
+    """The length of the line through ``box``'s centre along the horizontal ``axis``."""
+    a = np.abs(axis[:2]) / max(float(np.linalg.norm(axis[:2])), 1e-9)
+    size = box.size[:2]
+    return float(min(size[i] / a[i] if a[i] > 1e-9 else np.inf for i in range(2)))
 
 
 def _extent(scene: Scene, obj: str, axis: np.ndarray) -> float:
