@@ -27,6 +27,9 @@ def test_a_torn_last_line_is_dropped_and_a_torn_middle_one_is_an_error(tmp_path)
     path.write_text('{"key": "a", "fi\n{"key": "b", "fingerprint": "f"}\n')
     with pytest.raises(cov.CoverageError, match=r"rec.jsonl: line 1 is not JSON"):
         cov.load_records(path)
+    path.write_text('{"key": "a", "fingerprint": "f"}\n[1, 2]\n')
+    with pytest.raises(cov.CoverageError, match=r"rec.jsonl: line 2 is not an attempt record"):
+        cov.load_records(path)
 
 
 @pytest.mark.sim

@@ -71,6 +71,8 @@ def load_records(path: Path) -> dict[str, dict[str, Any]]:
             log.warning("%s: line %d is torn (an interrupted append), its attempt reruns", path, n)
             write_text_atomic(path, "".join(line + "\n" for line in lines[:-1]))
             break
+        if not isinstance(row, dict) or "key" not in row or "fingerprint" not in row:
+            raise CoverageError(f"{path}: line {n} is not an attempt record (no key or fingerprint)")
         out[row["key"]] = row
     return out
 
