@@ -1,5 +1,5 @@
 """Pick and place in the LIBERO simulator: rim grasps (the wrist's joint limit, the pinch's
-depth), placing on a plate and on top of a fixture."""
+depth), placing on a plate, into a basket and on top of a fixture."""
 
 from __future__ import annotations
 
