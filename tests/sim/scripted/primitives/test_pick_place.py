@@ -73,7 +73,7 @@ def test_a_mug_held_by_its_rim_counts_as_lifted_though_it_tilts():
 
 def test_the_robotiq_opens_above_a_basket_it_is_wider_than():
     """libero_10 task 1 with the UR5e, the demos stage's attempt 2 (init state 2): opened 4 cm
-    below the rim, the Robotiq's fingers (15 cm across when open) pressed both walls of the
+    below the rim, the Robotiq's fingers (13.8 cm across when open) pressed both walls of the
     basket (12 cm inside) and the retreat carried the basket, the cream cheese in it, 18 cm up
     and over onto the butter; LIBERO's success fired there and did not hold (260 steps)."""
     from vivla.config import DemoNoiseParams

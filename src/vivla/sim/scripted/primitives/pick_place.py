@@ -158,7 +158,7 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
     lowest_grip_z = rim_z - g.hand_bottom + 0.01
     if inside is not None and 2 * g.finger_span[1] > width_across(inside, rot[:, 0]):
         # Opened below the rim, the fingers would press both walls and the retreat would lift
-        # the container (UR5e libero_10/1: the Robotiq's 15 cm across a 12 cm basket carried
+        # the container (UR5e libero_10/1: the Robotiq's 13.8 cm across a 12.7 cm basket carried
         # it off with the cream cheese): they open above the rim and the object drops.
         lowest_grip_z = max(lowest_grip_z, rim_z + g.fingertip_below_site + 0.01)
 
