@@ -106,10 +106,13 @@ def plan_goal(ctx: PlanContext, goal_state: list) -> list[Callable[[], Iterator[
                 place = on_place(scene, target)
                 rim_z = on_top(scene, target)[1] + 0.015   # the rim, not a plate's lower floor
             row = sharing[target]
+            room = None
             if len(row) > 1 and scene.has_region(target):
                 place = spot_in(scene, target, place, row, row.index(obj), contain=name == "in")
-            middle.append(lambda o=obj, pl=place, r=rim_z, g=grip, a=align, i=inside:
-                          pick_and_place(ctx, o, pl, r, grip=g, align=a, inside=i))
+            elif name == "on" and scene.has_region(target) and scene.region_owner(target) is None:
+                room = scene.region_box(target)   # a free patch of table: room to move the release
+            middle.append(lambda o=obj, pl=place, r=rim_z, g=grip, a=align, i=inside, rm=room:
+                          pick_and_place(ctx, o, pl, r, grip=g, align=a, inside=i, room=rm))
         else:
             raise UnsupportedTaskError(f"goal predicate {name!r} is not supported: {pred}")
     return first + middle + last

@@ -14,6 +14,9 @@ from vivla.sim.env import LiberoEnv
 POS_SCALE = 0.05
 ROT_SCALE = 0.5
 GRIP_OPEN, GRIP_CLOSE = -1.0, 1.0
+# robosuite's grippers are rate-controlled (the fingers move by sign(action) each substep),
+# so 0 keeps them as they are: how a hand stays half open.
+GRIP_HOLD = 0.0
 # Keep the wrist's last joint this far (rad) from its limit (the Panda's joint 7: +-2.9 rad).
 WRIST_MARGIN = 0.35
 
@@ -112,6 +115,12 @@ class Scene:
         # All finger joints (Robotiq: 6, of which 2 actuated, the rest coupled by tendons).
         self._finger_qpos = [self.model.jnt_qposadr[self.model.joint(j).id]
                              for j in gripper.joints]
+        self._pads = [self.model.geom(gripper.important_geoms[side][0]).id
+                      for side in ("left_fingerpad", "right_fingerpad")]
+        self.robot = env.spec.robot
+        self._gripper_geoms = {g for g in range(self.model.ngeom) if mujoco.mj_id2name(
+            self.model, mujoco.mjtObj.mjOBJ_BODY, self.model.geom_bodyid[g]).startswith(
+                gripper.naming_prefix)}
         arm = self.rs.robots[0].robot_joints
         self._base_joint = self.model.joint(arm[0]).id
         self._wrist_joint = self.model.joint(arm[-1]).id
@@ -126,6 +135,23 @@ class Scene:
 
     def finger_qpos(self) -> np.ndarray:
         return self.data.qpos[self._finger_qpos].copy()
+
+    def pad_gap(self) -> float:
+        """The inner distance between the finger pads (their collision boxes) along the
+        closing axis."""
+        axis = self.eef_mat()[:, 0]
+        left, right = self._pads
+        centres = self.data.geom_xpos[right] - self.data.geom_xpos[left]
+        half = [np.abs(self.data.geom_xmat[g].reshape(3, 3).T @ axis) @ self.model.geom_size[g]
+                for g in self._pads]
+        return float(abs(centres @ axis) - sum(half))
+
+    def gripper_touches(self, obj: str) -> bool:
+        """Is any of the gripper's geoms in contact with one of ``obj``'s?"""
+        theirs = set(self.collision_geoms(obj).tolist())
+        d = self.data
+        return any({int(c.geom1), int(c.geom2)} & theirs and
+                   {int(c.geom1), int(c.geom2)} & self._gripper_geoms for c in d.contact[:d.ncon])
 
     def base_xy(self) -> np.ndarray:
         """Where the arm's first joint turns (the robot's base), from above."""

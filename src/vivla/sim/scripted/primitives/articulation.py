@@ -20,6 +20,7 @@ from vivla.sim.scripted.geometry import geom_box, object_widths, wrap_half_turn
 from vivla.sim.scripted.phases import Phase, PlanContext
 from vivla.sim.scripted.scene import (
     GRIP_CLOSE,
+    GRIP_HOLD,
     GRIP_OPEN,
     UP,
     Box,
@@ -34,6 +35,18 @@ from vivla.sim.scripted.scene import (
 # straight down at libero_10's bottom drawer, the Panda's forearm met the cabinet's front
 # 5 cm before the drawer shut.
 CLOSE_LEAN = math.radians(20)
+# How far (rad) a frontal handle grasp points below level, per robot. Level and across the
+# arm's reach, a UR5e's hand is at its wrist's singular pose (wrist 1 and 3 axes parallel,
+# wrist 2 at -pi): UR5e libero_goal/0's reach stopped 2.8 cm short of the bar, the forearm on
+# the Robotiq's knuckle. The Panda's seventh joint keeps it out of that pose.
+HANDLE_TILT = {"UR5e": math.radians(15)}
+# A tilted hand's fingers close this much from open before it reaches for the bar: fully open,
+# the Robotiq's upper fingertip met the drawer above. Its linkage goes on closing a little
+# after the command stops (9.9 cm open, 7.4 when the closing stops, 6.4 settled).
+HANDLE_NARROW = 0.025
+# and holds the bar this much deeper (m): at the level hand's depth 2 of UR5e libero_goal/0's
+# first 10 attempts closed on the bar with the upper fingertip alone and slid off it.
+HANDLE_TILTED_DEPTH = 0.005
 
 # ----------------------------------------------------------------------------------------
 # Articulations in the simulator
@@ -170,23 +183,37 @@ def open_drawer(ctx: PlanContext, art: Articulation) -> Iterator[Phase]:
     target, pull, handle = _drawer(scene, art, "default_open_ranges")
     if _reached(scene, art, target, start) or abs(target - start) < 1e-4:
         return
-    rot = _closer_mat(scene, facing_mat(-pull, UP), facing_mat(-pull, -UP))
+    tilt = HANDLE_TILT.get(scene.robot, 0.0)
+    into = -pull * math.cos(tilt) - UP * math.sin(tilt)
+    rot = _closer_mat(scene, facing_mat(into, UP), facing_mat(into, -UP))
     along = np.cross(UP, pull)
     s = p.noise.grasp_offset_m
     o_along = float(np.clip(p.rng.normal(0, s), -2 * s, 2 * s)) if s > 0 else 0.0
     body0 = scene.data.xpos[art.body].copy()
     # Pads (centred ~4 mm behind the site) on the bar's middle; follows the drawer as it moves.
-    local = handle.center - body0 + o_along * along - 0.004 * pull
+    # Tilted, the bar goes deeper between the fingers, or only the upper fingertip holds it.
+    depth = 0.004 + (HANDLE_TILTED_DEPTH if tilt else 0.0)
+    local = handle.center - body0 + o_along * along - depth * pull
 
     def grip_point():
         return scene.data.xpos[art.body] + local
 
-    pre = p.approach_offset() * 0.5 + pull * 0.10
-    yield Phase("to_handle", lambda: (grip_point() + pre + UP * 0.04, rot), GRIP_OPEN,
+    fingers = GRIP_OPEN
+    if tilt:
+        here, now = scene.eef_pos(), scene.eef_mat()
+        open_gap = scene.gripper.finger_gap
+        # min_steps: the target is the pose itself, which would count as reached at once
+        yield Phase("open_grip", lambda: (here, now), GRIP_OPEN, tol=0.0, min_steps=1,
+                    max_steps=12, until=lambda: scene.pad_gap() >= open_gap)
+        yield Phase("narrow_grip", lambda: (here, now), GRIP_CLOSE, tol=0.0, min_steps=1,
+                    max_steps=8, until=lambda: scene.pad_gap() <= open_gap - HANDLE_NARROW)
+        fingers = GRIP_HOLD
+    pre = p.approach_offset() * 0.5 - into * 0.10
+    yield Phase("to_handle", lambda: (grip_point() + pre + UP * 0.04, rot), fingers,
                 tol=0.015, max_steps=90)
-    yield Phase("face_handle", lambda: (grip_point() + pull * 0.08, rot), GRIP_OPEN, tol=0.008,
+    yield Phase("face_handle", lambda: (grip_point() - into * 0.08, rot), fingers, tol=0.008,
                 settle=0.004, max_steps=50)
-    yield Phase("reach_handle", lambda: (grip_point(), rot), GRIP_OPEN, tol=0.005, speed=0.5,
+    yield Phase("reach_handle", lambda: (grip_point(), rot), fingers, tol=0.005, speed=0.5,
                 max_steps=40)
     at_handle = scene.eef_pos()
     yield Phase("grip_handle", lambda: (at_handle, rot), GRIP_CLOSE, tol=0.0,

@@ -10,6 +10,7 @@ import numpy as np
 from vivla.sim.scripted.geometry import (
     CLEAR_OK,
     footprint,
+    hand_clearance,
     object_widths,
     wrap_half_turn,
 )
@@ -27,7 +28,8 @@ from vivla.sim.scripted.scene import GRIP_CLOSE, GRIP_OPEN, Box, Scene, down_mat
 
 def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarray],
                    rim_z: float, retries: int = 2, grip: str = "body",
-                   align: float | None = None, inside: Box | None = None) -> Iterator[Phase]:
+                   align: float | None = None, inside: Box | None = None,
+                   room: Box | None = None) -> Iterator[Phase]:
     """Top-down grasp of ``obj``, carry above obstacles, lower and release.
 
     ``place(hang)`` gives the grip-site release position for an object hanging
@@ -37,7 +39,8 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
     holds a small part on top of a wide object (a lid's knob). ``align``: a world
     angle the object's long horizontal side is turned to (mod pi) before it is
     lowered, for narrow compartments. ``inside``: the container's inside (its region), which
-    the fingers must fit across when they open below its rim.
+    the fingers must fit across when they open below its rim. ``room``: a free region the
+    release may move within, and the hand turn a quarter, to keep the hand off the neighbours.
     """
     scene, p = ctx.scene, ctx.params
     g = scene.gripper
@@ -146,6 +149,14 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
             # the long side lines up half a turn round as well: whichever the wrist reaches
             rot = down_mat(scene.reachable_close_yaw(rot_yaw + turn, [top, place(0.0)]))
             yield Phase("turn", lambda: (top, rot), GRIP_CLOSE, tol=0.02, max_steps=40)
+    elif room is not None:
+        top = np.array([up[0], up[1], carry_z])
+        shift, turn = freest_release(scene, obj, place(hang), rot_yaw, room)
+        if shift @ shift > 0:
+            place = (lambda p0: lambda h: p0(h) + shift)(place)
+        if turn:
+            rot = down_mat(scene.reachable_close_yaw(rot_yaw + turn, [top, place(hang)]))
+            yield Phase("turn", lambda: (top, rot), GRIP_CLOSE, tol=0.02, max_steps=40)
     # ``place`` says where the object's origin goes (what LIBERO checks); the grip holds it
     # off-centre (rim grasps, grasp noise), so shift the release by the measured offset.
     held = np.zeros(3)
@@ -168,11 +179,15 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
 
     yield Phase("lower", lowered, GRIP_CLOSE, tol=0.01, speed=0.6, align_xy=0.02, max_steps=50)
     here = scene.eef_pos()
-    yield Phase("release", lambda: (here, rot), GRIP_OPEN, tol=0.0, min_steps=6, max_steps=6)
+    # Open until the object no longer touches the fingers (libero_object/2: a bottle's neck on a
+    # finger pad rose with the retreating hand after the 6 steps it used to have).
+    yield Phase("release", lambda: (here, rot), GRIP_OPEN, tol=0.0, min_steps=6,
+                max_steps=RELEASE_MAX_STEPS, until=lambda: not scene.gripper_touches(obj))
     yield Phase("retreat", lambda: (here + np.array([0, 0, 0.08]), rot), GRIP_OPEN, tol=0.02,
                 max_steps=30)
 
 
+RELEASE_MAX_STEPS = 20  # the opening fingers' longest wait for the object to come free
 APPROACH_CLEAR = 0.02   # the fingertips come down this far above a neighbour's top
 
 
@@ -213,6 +228,47 @@ def over_height(scene: Scene, obj: str, start: np.ndarray, end: np.ndarray) -> f
 # ----------------------------------------------------------------------------------------
 # Release points
 # ----------------------------------------------------------------------------------------
+
+RELEASE_STEP = 0.01   # the grid (m) on which a release moves within its region
+TURN_COST = 0.02      # a quarter turn of the hand costs as much as this much of a move
+
+
+def freest_release(scene: Scene, obj: str, point: np.ndarray, close_yaw: float,
+                   room: Box) -> tuple[np.ndarray, float]:
+    """The shift of the release ``point`` (on a RELEASE_STEP grid, its centre kept SPOT_MARGIN
+    inside ``room``) and the turn of the hand (none or a quarter) that cost least, a turn
+    counting as TURN_COST of shift, among those that leave the hand CLEAR_OK from every other
+    object and the held object SPOT_GAP from them; if none does, the freest.
+
+    UR5e libero_10/6: released at its region's centre, the pudding's hand, its long side
+    towards the mug just put on the plate, knocked the mug off the plate.
+    """
+    others = {o: (footprint(scene, o), scene.world_box(o).hi[2])
+              for o in scene.object_names() if o != obj}
+    held = footprint(scene, obj)
+    held = held - held.mean(0)
+    quarter = np.array([[0.0, 1.0], [-1.0, 0.0]])   # row vectors turned +90 deg
+    lo, hi = room.lo[:2] + SPOT_MARGIN - point[:2], room.hi[:2] - SPOT_MARGIN - point[:2]
+    grid = [RELEASE_STEP * np.arange(math.ceil(lo[i] / RELEASE_STEP),
+                                     math.floor(hi[i] / RELEASE_STEP) + 1) for i in range(2)]
+    best = None
+    for turn in (0.0, math.pi / 2):
+        outline = held @ quarter if turn else held
+        for dx in grid[0]:
+            for dy in grid[1]:
+                at = point + np.array([dx, dy, 0.0])
+                gap = min((_min_dist(outline + at[:2], pts) for pts, _ in others.values()),
+                          default=np.inf)
+                margin = min(hand_clearance(scene, obj, at, close_yaw + turn, others) - CLEAR_OK,
+                             gap - SPOT_GAP)
+                cost = math.hypot(dx, dy) + (TURN_COST if turn else 0.0)
+                key = (0, cost) if margin >= 0 else (1, -margin)
+                if best is None or key < best[0]:
+                    best = (key, at - point, turn)
+    if best is None:   # the room is narrower than its margins: release where planned
+        return np.zeros(3), 0.0
+    return best[1], best[2]
+
 
 def in_region_place(scene: Scene, region: str, owner: str | None) -> Callable[[float], np.ndarray]:
     """Release point: object bottom 3 cm above the floor of the region, at its centre."""
