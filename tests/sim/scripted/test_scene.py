@@ -46,3 +46,30 @@ def test_the_surface_below_a_plates_centre_is_its_floor_not_its_rim(spatial_env)
     beside = plate.lo[:2] - 0.05                        # the table next to the plate
     assert scene.surface_below(beside, plate.hi[2]) == pytest.approx(plate.lo[2], abs=0.003)
     assert scene.surface_below(plate.center[:2], plate.lo[2] - 2.0) is None   # nothing below
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize("robot", ["Panda", "UR5e"])
+def test_the_pad_gap_opens_to_the_tables_finger_gap_and_holds_at_zero(robot):
+    """robosuite's grippers are rate-controlled: GRIP_HOLD keeps the fingers half open."""
+    import numpy as np
+
+    from vivla.sim.env import EnvSpec, LiberoEnv
+    from vivla.sim.scripted.scene import GRIP_CLOSE, GRIP_HOLD, GRIP_OPEN, Scene
+
+    with LiberoEnv(EnvSpec("libero_goal", 0, robot=robot, cameras=(), image_size=32)) as env:
+        env.reset(init_state_index=0, seed=0, settle_steps=10)
+        scene = Scene(env)
+
+        def send(grip, n):
+            for _ in range(n):
+                env.step(np.array([0, 0, 0, 0, 0, 0, grip], dtype=np.float32))
+            return scene.pad_gap()
+
+        opened = send(GRIP_OPEN, 12)
+        assert opened == pytest.approx(scene.gripper.finger_gap, abs=0.004)
+        send(GRIP_CLOSE, 3)
+        held = send(GRIP_HOLD, 6)
+        assert 0.02 < held < opened - 0.01
+        assert send(GRIP_HOLD, 6) == pytest.approx(held, abs=0.005)
+        assert not scene.gripper_touches(scene.object_names()[0])

@@ -45,6 +45,26 @@ def test_opens_the_middle_drawer(env):
     assert env.robosuite_env.object_states_dict["wooden_cabinet_1_middle_region"].is_open()
 
 
+def test_the_ur5e_grasps_a_handle_below_level_with_its_fingers_narrowed():
+    """libero_goal task 0 with the UR5e, the demos stage's attempt 3 (init state 3). Level, the
+    hand's reach stopped 2.8 cm short of the bar with the forearm on the Robotiq's knuckle (the
+    wrist's singular pose; 0/10 in the coverage run); tilted with the fingers open, the upper
+    fingertip met the drawer above; at the level grasp's depth only that fingertip held the
+    bar's top and slid off (attempts 3 and 8)."""
+    from vivla.config import DemoNoiseParams
+    from vivla.data.sources.scripted_demos import attempt_seed
+    from vivla.sim.env import EnvSpec, LiberoEnv
+    from vivla.sim.scripted import ScriptedDemonstrator, run_demo
+
+    seed = attempt_seed(0, "libero_goal", 0, 3, "UR5e")
+    with LiberoEnv(EnvSpec("libero_goal", 0, robot="UR5e", cameras=(), image_size=32)) as env:
+        demo = ScriptedDemonstrator(env, DemoNoiseParams(), np.random.default_rng(seed))
+        result = run_demo(env, demo, init_state_index=3, seed=seed, max_steps=400,
+                          post_success_steps=30)
+        assert result.success and env.check_success() and not demo.ctx.failures
+        assert "narrow_grip" in [name for name, _, _ in demo.phase_log]
+
+
 def test_turns_on_the_stove(env, monkeypatch):
     from vivla.sim.scripted import ScriptedDemonstrator
 

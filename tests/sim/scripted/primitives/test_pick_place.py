@@ -100,6 +100,56 @@ def test_the_robotiq_opens_above_a_basket_it_is_wider_than():
         assert result.success and env.check_success()
 
 
+def test_the_fingers_let_go_of_a_bottle_before_the_hand_retreats():
+    """libero_object task 2 (the salad dressing into the basket), the demos stage's attempt 3
+    (init state 3): after the 6 steps the release used to have, the bottle's neck still lay on
+    a finger pad and rose with the retreating hand; LIBERO's success fired and did not hold."""
+    from vivla.config import DemoNoiseParams
+    from vivla.data.sources.scripted_demos import attempt_seed
+    from vivla.sim.env import EnvSpec, LiberoEnv
+    from vivla.sim.scripted import ScriptedDemonstrator, run_demo
+
+    seed = attempt_seed(0, "libero_object", 2, 3, "Panda")
+    with LiberoEnv(EnvSpec("libero_object", 2, cameras=(), image_size=32)) as env:
+        demo = ScriptedDemonstrator(env, DemoNoiseParams(), np.random.default_rng(seed))
+        result = run_demo(env, demo, init_state_index=3, seed=seed, max_steps=400,
+                          post_success_steps=30)
+        assert result.success and env.check_success()
+        release = [steps for name, steps, _ in demo.phase_log if name == "release"]
+        assert release and release[0] > 6
+
+
+def test_a_release_on_the_table_moves_and_turns_off_the_neighbour():
+    """libero_10 task 6 with the UR5e (the mug onto the plate, the pudding to the plate's
+    right), the demos stage's attempt 0: released at its region's centre, the pudding's hand,
+    its long side towards the mug, knocked the mug 3.3 cm, off the plate."""
+    from vivla.config import DemoNoiseParams
+    from vivla.data.sources.scripted_demos import attempt_seed
+    from vivla.sim.env import EnvSpec, LiberoEnv
+    from vivla.sim.scripted import ScriptedDemonstrator, run_demo
+
+    seed = attempt_seed(0, "libero_10", 6, 0, "UR5e")
+    with LiberoEnv(EnvSpec("libero_10", 6, robot="UR5e", cameras=(), image_size=32)) as env:
+        demo = ScriptedDemonstrator(env, DemoNoiseParams(), np.random.default_rng(seed))
+        result = run_demo(env, demo, init_state_index=0, seed=seed, max_steps=600,
+                          post_success_steps=30, steps_per_extra_primitive=100)
+        assert result.success and env.check_success()
+        assert "turn" in [name for name, _, _ in demo.phase_log]
+
+
+def test_a_free_release_stays_where_the_hand_has_room(object_env):
+    """Nothing near the region: the release stays at its centre, the hand as it is."""
+    from vivla.sim.scripted.primitives.pick_place import freest_release
+    from vivla.sim.scripted.scene import Box, Scene
+
+    object_env.reset(init_state_index=0, seed=0, settle_steps=10)
+    scene = Scene(object_env)
+    far = np.array([0.6, 0.6, 1.0])   # beyond the objects on the floor
+    room = Box(far - np.array([0.05, 0.05, 0.0]), far + np.array([0.05, 0.05, 0.01]))
+    shift, turn = freest_release(scene, scene.object_names()[0], far, 0.0, room)
+    assert np.allclose(shift, 0.0) and turn == 0.0
+
+
 def test_width_across_a_box():
     from vivla.sim.scripted.primitives.pick_place import width_across
     from vivla.sim.scripted.scene import Box
