@@ -137,6 +137,25 @@ def test_a_release_on_the_table_moves_and_turns_off_the_neighbour():
         assert "turn" in [name for name, _, _ in demo.phase_log]
 
 
+def test_a_long_way_down_gets_the_steps_it_needs():
+    """libero_spatial task 7 with the UR5e (the bowl on the ramekin onto the plate), the demos
+    stage's attempt 8 (init state 8): carried 28 cm above the release, the `lower` ran out of its
+    50 steps 7.9 cm above it, and the bowl was dropped from there off the plate."""
+    from vivla.config import DemoNoiseParams
+    from vivla.data.sources.scripted_demos import attempt_seed
+    from vivla.sim.env import EnvSpec, LiberoEnv
+    from vivla.sim.scripted import ScriptedDemonstrator, run_demo
+
+    seed = attempt_seed(0, "libero_spatial", 7, 8, "UR5e")
+    with LiberoEnv(EnvSpec("libero_spatial", 7, robot="UR5e", cameras=(), image_size=32)) as env:
+        demo = ScriptedDemonstrator(env, DemoNoiseParams(), np.random.default_rng(seed))
+        result = run_demo(env, demo, init_state_index=8, seed=seed, max_steps=400,
+                          post_success_steps=30)
+        assert result.success and env.check_success()
+        lower = [(steps, err) for name, steps, err in demo.phase_log if name == "lower"]
+        assert lower and lower[0][0] > 50 and lower[0][1] < 0.01
+
+
 def test_a_free_release_stays_where_the_hand_has_room(object_env):
     """Nothing near the region: the release stays at its centre, the hand as it is."""
     from vivla.sim.scripted.primitives.pick_place import freest_release

@@ -177,7 +177,9 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
         t = place(hang) - held
         return np.array([t[0], t[1], max(t[2], lowest_grip_z)]), rot
 
-    yield Phase("lower", lowered, GRIP_CLOSE, tol=0.01, speed=0.6, align_xy=0.02, max_steps=50)
+    drop = carry_z - lowered()[0][2]
+    yield Phase("lower", lowered, GRIP_CLOSE, tol=0.01, speed=0.6, align_xy=0.02,
+                max_steps=max(50, math.ceil(drop / LOWER_RATE)))
     here = scene.eef_pos()
     # Open until the object no longer touches the fingers (libero_object/2: a bottle's neck on a
     # finger pad rose with the retreating hand after the 6 steps it used to have).
@@ -187,6 +189,7 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
                 max_steps=30)
 
 
+LOWER_RATE = 0.004      # m per step the lower's step limit allows for its drop (50 steps: 20 cm)
 RELEASE_MAX_STEPS = 20  # the opening fingers' longest wait for the object to come free
 APPROACH_CLEAR = 0.02   # the fingertips come down this far above a neighbour's top
 
