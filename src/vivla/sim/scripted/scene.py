@@ -15,7 +15,9 @@ POS_SCALE = 0.05
 ROT_SCALE = 0.5
 GRIP_OPEN, GRIP_CLOSE = -1.0, 1.0
 # robosuite's grippers are rate-controlled (the fingers move by sign(action) each substep),
-# so 0 keeps them as they are: how a hand stays half open.
+# so 0 keeps them as they are: how a hand stays half open. Only the UR5e's handle grasp sends
+# it (`HANDLE_TILT`); a policy's binarised gripper (`policy/inference.py`) cannot, so UR5e
+# episodes with a drawer to open are expert videos, not action targets.
 GRIP_HOLD = 0.0
 # Keep the wrist's last joint this far (rad) from its limit (the Panda's joint 7: +-2.9 rad).
 WRIST_MARGIN = 0.35
@@ -118,8 +120,8 @@ class Scene:
         self._pads = [self.model.geom(gripper.important_geoms[side][0]).id
                       for side in ("left_fingerpad", "right_fingerpad")]
         self.robot = env.spec.robot
-        self._gripper_geoms = {g for g in range(self.model.ngeom) if mujoco.mj_id2name(
-            self.model, mujoco.mjtObj.mjOBJ_BODY, self.model.geom_bodyid[g]).startswith(
+        self._gripper_geoms = {g for g in range(self.model.ngeom) if (mujoco.mj_id2name(
+            self.model, mujoco.mjtObj.mjOBJ_BODY, self.model.geom_bodyid[g]) or "").startswith(
                 gripper.naming_prefix)}
         arm = self.rs.robots[0].robot_joints
         self._base_joint = self.model.joint(arm[0]).id

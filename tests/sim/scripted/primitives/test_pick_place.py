@@ -108,15 +108,28 @@ def test_the_fingers_let_go_of_a_bottle_before_the_hand_retreats():
     from vivla.data.sources.scripted_demos import attempt_seed
     from vivla.sim.env import EnvSpec, LiberoEnv
     from vivla.sim.scripted import ScriptedDemonstrator, run_demo
+    from vivla.sim.scripted.primitives.pick_place import RELEASE_MAX_STEPS
+    from vivla.sim.scripted.scene import Scene
 
     seed = attempt_seed(0, "libero_object", 2, 3, "Panda")
     with LiberoEnv(EnvSpec("libero_object", 2, cameras=(), image_size=32)) as env:
         demo = ScriptedDemonstrator(env, DemoNoiseParams(), np.random.default_rng(seed))
+        touching = {}
+        step = env.step
+
+        def step_and_feel(action):
+            phase = demo.phase
+            out = step(action)
+            touching.setdefault(phase, []).append(Scene(env).gripper_touches("salad_dressing_1"))
+            return out
+
+        env.step = step_and_feel
         result = run_demo(env, demo, init_state_index=3, seed=seed, max_steps=400,
                           post_success_steps=30)
         assert result.success and env.check_success()
         release = [steps for name, steps, _ in demo.phase_log if name == "release"]
-        assert release and release[0] > 6
+        assert release and 6 < release[0] < RELEASE_MAX_STEPS   # it ended on contact, not time
+        assert all(touching["carry_up"]) and not any(touching["retreat"])
 
 
 def test_a_release_on_the_table_moves_and_turns_off_the_neighbour():
@@ -127,6 +140,7 @@ def test_a_release_on_the_table_moves_and_turns_off_the_neighbour():
     from vivla.data.sources.scripted_demos import attempt_seed
     from vivla.sim.env import EnvSpec, LiberoEnv
     from vivla.sim.scripted import ScriptedDemonstrator, run_demo
+    from vivla.sim.scripted.scene import Scene
 
     seed = attempt_seed(0, "libero_10", 6, 0, "UR5e")
     with LiberoEnv(EnvSpec("libero_10", 6, robot="UR5e", cameras=(), image_size=32)) as env:
@@ -135,6 +149,11 @@ def test_a_release_on_the_table_moves_and_turns_off_the_neighbour():
                           post_success_steps=30, steps_per_extra_primitive=100)
         assert result.success and env.check_success()
         assert "turn" in [name for name, _, _ in demo.phase_log]
+        scene = Scene(env)
+        centre = scene.region_box("living_room_table_plate_right_region").center[:2]
+        pudding = scene.body_pose("chocolate_pudding_1")[0][:2]
+        mug = scene.body_pose("porcelain_mug_1")[0][:2]
+        assert np.linalg.norm(pudding - mug) > np.linalg.norm(centre - mug) + 0.01
 
 
 def test_a_long_way_down_gets_the_steps_it_needs():
@@ -156,17 +175,17 @@ def test_a_long_way_down_gets_the_steps_it_needs():
         assert lower and lower[0][0] > 50 and lower[0][1] < 0.01
 
 
-def test_a_free_release_stays_where_the_hand_has_room(object_env):
-    """Nothing near the region: the release stays at its centre, the hand as it is."""
+def test_a_room_narrower_than_its_margins_keeps_the_planned_release(object_env):
     from vivla.sim.scripted.primitives.pick_place import freest_release
     from vivla.sim.scripted.scene import Box, Scene
 
     object_env.reset(init_state_index=0, seed=0, settle_steps=10)
     scene = Scene(object_env)
-    far = np.array([0.6, 0.6, 1.0])   # beyond the objects on the floor
-    room = Box(far - np.array([0.05, 0.05, 0.0]), far + np.array([0.05, 0.05, 0.01]))
-    shift, turn = freest_release(scene, scene.object_names()[0], far, 0.0, room)
-    assert np.allclose(shift, 0.0) and turn == 0.0
+    obj = scene.object_names()[0]
+    point = scene.body_pose(obj)[0] + np.array([0.0, 0.0, 0.1])
+    room = Box(point - np.array([0.005, 0.005, 0.0]), point + np.array([0.005, 0.005, 0.01]))
+    shift, turn = freest_release(scene, obj, point, 0.0, room, math.pi / 2)
+    assert np.allclose(shift, 0.0) and turn in (0.0, math.pi / 2)
 
 
 def test_width_across_a_box():

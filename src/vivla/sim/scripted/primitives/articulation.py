@@ -176,7 +176,8 @@ def open_drawer(ctx: PlanContext, art: Articulation) -> Iterator[Phase]:
 
     Seen from above, the gap between a handle bar and the drawer front is
     narrower than a fingertip, so a top-down hook does not fit; a frontal grasp
-    holds the bar itself.
+    holds the bar itself. A robot in ``HANDLE_TILT`` points its hand that far below level
+    and narrows its fingers (``HANDLE_NARROW``) before it reaches for the bar.
     """
     scene, p = ctx.scene, ctx.params
     start = art.qpos(scene)
@@ -191,7 +192,7 @@ def open_drawer(ctx: PlanContext, art: Articulation) -> Iterator[Phase]:
     o_along = float(np.clip(p.rng.normal(0, s), -2 * s, 2 * s)) if s > 0 else 0.0
     body0 = scene.data.xpos[art.body].copy()
     # Pads (centred ~4 mm behind the site) on the bar's middle; follows the drawer as it moves.
-    # Tilted, the bar goes deeper between the fingers, or only the upper fingertip holds it.
+    # Tilted, the site goes deeper (horizontally), or only the upper fingertip holds the bar.
     depth = 0.004 + (HANDLE_TILTED_DEPTH if tilt else 0.0)
     local = handle.center - body0 + o_along * along - depth * pull
 
@@ -200,13 +201,14 @@ def open_drawer(ctx: PlanContext, art: Articulation) -> Iterator[Phase]:
 
     fingers = GRIP_OPEN
     if tilt:
-        here, now = scene.eef_pos(), scene.eef_mat()
-        open_gap = scene.gripper.finger_gap
+        pos0, mat0 = scene.eef_pos(), scene.eef_mat()
         # min_steps: the target is the pose itself, which would count as reached at once
-        yield Phase("open_grip", lambda: (here, now), GRIP_OPEN, tol=0.0, min_steps=1,
-                    max_steps=12, until=lambda: scene.pad_gap() >= open_gap)
-        yield Phase("narrow_grip", lambda: (here, now), GRIP_CLOSE, tol=0.0, min_steps=1,
-                    max_steps=8, until=lambda: scene.pad_gap() <= open_gap - HANDLE_NARROW)
+        yield Phase("open_grip", lambda p0=pos0, m0=mat0: (p0, m0), GRIP_OPEN, tol=0.0,
+                    min_steps=1, max_steps=12,
+                    until=lambda: scene.pad_gap() >= scene.gripper.finger_gap)
+        narrowed = scene.pad_gap() - HANDLE_NARROW
+        yield Phase("narrow_grip", lambda p0=pos0, m0=mat0: (p0, m0), GRIP_CLOSE, tol=0.0,
+                    min_steps=1, max_steps=8, until=lambda: scene.pad_gap() <= narrowed)
         fingers = GRIP_HOLD
     pre = p.approach_offset() * 0.5 - into * 0.10
     yield Phase("to_handle", lambda: (grip_point() + pre + UP * 0.04, rot), fingers,

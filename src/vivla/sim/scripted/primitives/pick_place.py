@@ -23,7 +23,7 @@ from vivla.sim.scripted.grasps import (
     choose_rim_grasp,
 )
 from vivla.sim.scripted.phases import Phase, PlanContext
-from vivla.sim.scripted.scene import GRIP_CLOSE, GRIP_OPEN, Box, Scene, down_mat
+from vivla.sim.scripted.scene import GRIP_CLOSE, GRIP_OPEN, Box, Scene, down_mat, wrap_turn
 
 
 def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarray],
@@ -151,11 +151,15 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
             yield Phase("turn", lambda: (top, rot), GRIP_CLOSE, tol=0.02, max_steps=40)
     elif room is not None:
         top = np.array([up[0], up[1], carry_z])
-        shift, turn = freest_release(scene, obj, place(hang), rot_yaw, room)
+        # The quarter turn the wrist reaches (it may add half a turn: the same grip, the
+        # object turned the other way round).
+        quarter = wrap_turn(scene.reachable_close_yaw(rot_yaw + math.pi / 2, [top, place(hang)])
+                            - rot_yaw)
+        shift, turn = freest_release(scene, obj, place(hang), rot_yaw, room, quarter)
         if shift @ shift > 0:
             place = (lambda p0: lambda h: p0(h) + shift)(place)
         if turn:
-            rot = down_mat(scene.reachable_close_yaw(rot_yaw + turn, [top, place(hang)]))
+            rot = down_mat(rot_yaw + turn)
             yield Phase("turn", lambda: (top, rot), GRIP_CLOSE, tol=0.02, max_steps=40)
     # ``place`` says where the object's origin goes (what LIBERO checks); the grip holds it
     # off-centre (rim grasps, grasp noise), so shift the release by the measured offset.
@@ -236,40 +240,46 @@ RELEASE_STEP = 0.01   # the grid (m) on which a release moves within its region
 TURN_COST = 0.02      # a quarter turn of the hand costs as much as this much of a move
 
 
-def freest_release(scene: Scene, obj: str, point: np.ndarray, close_yaw: float,
-                   room: Box) -> tuple[np.ndarray, float]:
-    """The shift of the release ``point`` (on a RELEASE_STEP grid, its centre kept SPOT_MARGIN
-    inside ``room``) and the turn of the hand (none or a quarter) that cost least, a turn
-    counting as TURN_COST of shift, among those that leave the hand CLEAR_OK from every other
-    object and the held object SPOT_GAP from them; if none does, the freest.
+def freest_release(scene: Scene, obj: str, point: np.ndarray, close_yaw: float, room: Box,
+                   quarter: float) -> tuple[np.ndarray, float]:
+    """Where in ``room`` to release ``obj`` and whether to turn the hand first.
+
+    ``point`` is where the held object's origin was to go and ``quarter`` the quarter turn of
+    the hand the wrist reaches. Candidates: ``point`` shifted on a RELEASE_STEP grid (the
+    origin kept SPOT_MARGIN inside ``room``; no shift among them), the hand as it is or turned
+    by ``quarter`` (the object and its offset from the hand turn with it). The cheapest (a
+    turn counts as TURN_COST of shift) that leaves the hand CLEAR_OK from every other object
+    and the object SPOT_GAP from them wins; if none does, the freest. Returns (shift, turn).
 
     UR5e libero_10/6: released at its region's centre, the pudding's hand, its long side
     towards the mug just put on the plate, knocked the mug off the plate.
     """
     others = {o: (footprint(scene, o), scene.world_box(o).hi[2])
               for o in scene.object_names() if o != obj}
-    held = footprint(scene, obj)
-    held = held - held.mean(0)
-    quarter = np.array([[0.0, 1.0], [-1.0, 0.0]])   # row vectors turned +90 deg
+    origin = scene.body_pose(obj)[0][:2]
+    outline0 = footprint(scene, obj) - origin
+    offset0 = origin - scene.eef_pos()[:2]        # the object's origin from the hand's
     lo, hi = room.lo[:2] + SPOT_MARGIN - point[:2], room.hi[:2] - SPOT_MARGIN - point[:2]
-    grid = [RELEASE_STEP * np.arange(math.ceil(lo[i] / RELEASE_STEP),
-                                     math.floor(hi[i] / RELEASE_STEP) + 1) for i in range(2)]
+    grid = [np.union1d(RELEASE_STEP * np.arange(math.ceil(lo[i] / RELEASE_STEP),
+                                                math.floor(hi[i] / RELEASE_STEP) + 1), [0.0])
+            for i in range(2)]
     best = None
-    for turn in (0.0, math.pi / 2):
-        outline = held @ quarter if turn else held
+    for turn in (0.0, quarter):
+        c, s_ = math.cos(turn), math.sin(turn)
+        spin = np.array([[c, s_], [-s_, c]])   # row vectors turned by ``turn``
+        outline, offset = outline0 @ spin, offset0 @ spin
         for dx in grid[0]:
             for dy in grid[1]:
-                at = point + np.array([dx, dy, 0.0])
-                gap = min((_min_dist(outline + at[:2], pts) for pts, _ in others.values()),
+                at = point[:2] + (dx, dy)
+                gap = min((_min_dist(outline + at, pts) for pts, _ in others.values()),
                           default=np.inf)
-                margin = min(hand_clearance(scene, obj, at, close_yaw + turn, others) - CLEAR_OK,
+                hand = np.array([*(at - offset), point[2]])
+                margin = min(hand_clearance(scene, obj, hand, close_yaw + turn, others) - CLEAR_OK,
                              gap - SPOT_GAP)
                 cost = math.hypot(dx, dy) + (TURN_COST if turn else 0.0)
                 key = (0, cost) if margin >= 0 else (1, -margin)
                 if best is None or key < best[0]:
-                    best = (key, at - point, turn)
-    if best is None:   # the room is narrower than its margins: release where planned
-        return np.zeros(3), 0.0
+                    best = (key, np.array([dx, dy, 0.0]), turn)
     return best[1], best[2]
 
 
