@@ -17,7 +17,7 @@ GRIP_OPEN, GRIP_CLOSE = -1.0, 1.0
 # robosuite's grippers are rate-controlled (the fingers move by sign(action) each substep),
 # so 0 keeps them as they are: how a hand stays half open. Only the UR5e's handle grasp sends
 # it (`HANDLE_TILT`); a policy's binarised gripper (`policy/inference.py`) cannot, so UR5e
-# episodes with a drawer to open are expert videos, not action targets.
+# episodes with a drawer to open serve as expert videos (the UR5e's role), not action targets.
 GRIP_HOLD = 0.0
 # Keep the wrist's last joint this far (rad) from its limit (the Panda's joint 7: +-2.9 rad).
 WRIST_MARGIN = 0.35

@@ -42,7 +42,7 @@ CLOSE_LEAN = math.radians(20)
 HANDLE_TILT = {"UR5e": math.radians(15)}
 # A tilted hand's fingers close this much from open before it reaches for the bar: fully open,
 # the Robotiq's upper fingertip met the drawer above. Its linkage goes on closing a little
-# after the command stops (9.9 cm open, 7.4 when the closing stops, 6.4 settled).
+# after the command stops (pads 9.9 cm apart open, 7.0 after the 4 closing steps, 6.3 settled).
 HANDLE_NARROW = 0.025
 # and holds the bar this much deeper (m): at the level hand's depth 2 of UR5e libero_goal/0's
 # first 10 attempts closed on the bar with the upper fingertip alone and slid off it.
