@@ -184,7 +184,7 @@ def record_human_demo(env: LiberoEnv, init_state_index: int, seed: int,
             action = demo.act()
             _, success = env.step(action)
             clock.record(action, success)
-            if clock.over(demo.done):
+            if clock.over(demo.done, scene.objects_at_rest):
                 break
     finally:
         renderer.close()

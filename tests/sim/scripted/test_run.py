@@ -177,3 +177,62 @@ def test_ur5e_demo_succeeds_and_releases():
         assert demo.ctx.scene.gripper is ROBOTIQ_85
         assert r.success and env.check_success()
         assert r.actions[-1, 6] == -1.0   # released, and the object stayed in the basket
+
+
+class _DoneAt(_PlanOf):
+    """One primitive that is done after ``at`` actions; its scene at rest from step ``rest``."""
+
+    def __init__(self, at, rest):
+        super().__init__(1)
+        self.at, self.rest, self.k = at, rest, 0
+        outer = self
+
+        class scene:
+            @staticmethod
+            def objects_at_rest():
+                return outer.k >= outer.rest
+
+        self.ctx = type("ctx", (), {"scene": scene})
+
+    @property
+    def done(self):
+        return self.k >= self.at
+
+    def act(self):
+        self.k += 1
+        return super().act()
+
+
+@pytest.mark.parametrize(("rest", "steps"), [(0, 30), (36, 36), (90, 40)])
+def test_a_finished_plan_waits_for_the_scene_to_come_to_rest(rest, steps):
+    """Success at step 20, the plan done at 30, 10 post-success steps: the episode ends at the
+    plan's end when nothing moves, when the last object comes to rest, and at most 10 steps
+    after the plan's end (an object that never stops)."""
+    from vivla.sim.scripted import run_demo
+
+    r = run_demo(_SucceedsAt(20), _DoneAt(30, rest), init_state_index=0, seed=0, max_steps=50,
+                 post_success_steps=10)
+    assert r.success and r.steps == steps
+
+
+@pytest.mark.sim
+def test_the_outcome_is_the_one_at_rest(goal_env, monkeypatch):
+    """libero_goal/9's bottle, let go upright on the rack's sloped shelf, tips over its lip
+    and falls to the table. The episode used to end with the hand's retreat, the bottle in
+    mid-air, and LIBERO's check of that instant (or of one step before) could call it a
+    success: the outcome must be the scene's at rest, which holding still does not change."""
+    from vivla.sim.scripted import ScriptedDemonstrator, run_demo
+
+    problem = dict(goal_env.robosuite_env.parsed_problem,
+                   goal_state=[["on", "wine_bottle_1", "wine_rack_1_top_region"]])
+    monkeypatch.setattr(goal_env.robosuite_env, "parsed_problem", problem)
+    demo = ScriptedDemonstrator(goal_env, rng=np.random.default_rng(0))
+    r = run_demo(goal_env, demo, init_state_index=0, seed=0, max_steps=400, post_success_steps=30)
+    scene = demo.ctx.scene
+    objects = scene.object_names()
+    before = np.stack([scene.body_pose(o)[0] for o in objects])
+    for _ in range(20):
+        _, success = goal_env.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
+    moved = np.linalg.norm(np.stack([scene.body_pose(o)[0] for o in objects]) - before, axis=1)
+    assert moved.max() < 0.005, dict(zip(objects, moved.round(3), strict=True))
+    assert success == r.success

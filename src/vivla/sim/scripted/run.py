@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -15,16 +16,20 @@ from vivla.sim.scripted.scene import GRIP_CLOSE
 @dataclass
 class EpisodeClock:
     """When a scripted episode ends: at ``max_steps`` without LIBERO's success; after it, once
-    the plan is done or ``post_success_steps`` have passed since the later of the success and
-    the last closed-gripper step. Success often fires while the object is still held (UR5e
-    libero_10/8: 30 steps after it the pot was still being lowered); closed is also a fist
-    that pushes. In all at most ``max_steps + post_success_steps`` steps."""
+    the plan is done and the scene is at rest, or once ``post_success_steps`` have passed
+    since the latest of the success, the last closed-gripper step and the plan's end.
+    Success often fires while the object is still held (UR5e libero_10/8: 30 steps after it
+    the pot was still being lowered); closed is also a fist that pushes; and a released
+    object may still be falling when the hand has retreated (libero_goal/9: the wine bottle,
+    let go upright on the rack's sloped shelf, tips over its lip onto the table; the episode
+    ended while it fell, and LIBERO's check of that instant could call it a success). In all at most ``max_steps + post_success_steps`` steps."""
 
     max_steps: int
     post_success_steps: int = 0
     steps: int = 0
     succeeded_at: int | None = None
     last_closed: int = 0
+    plan_done_at: int = 0
 
     def may_act(self) -> bool:
         limit = self.max_steps if self.succeeded_at is None else self.max_steps + self.post_success_steps
@@ -38,9 +43,13 @@ class EpisodeClock:
         if success and self.succeeded_at is None:
             self.succeeded_at = self.steps
 
-    def over(self, plan_done: bool) -> bool:
+    def over(self, plan_done: bool, at_rest: Callable[[], bool]) -> bool:
+        """Is the episode over after the step just recorded? ``at_rest()``: no object moves."""
+        if plan_done and not self.plan_done_at:
+            self.plan_done_at = self.steps
         return self.succeeded_at is not None and (
-            plan_done or self.steps - max(self.succeeded_at, self.last_closed) >= self.post_success_steps)
+            (plan_done and at_rest()) or self.steps - max(self.succeeded_at, self.last_closed,
+                                                        self.plan_done_at) >= self.post_success_steps)
 
 
 @dataclass
@@ -87,7 +96,7 @@ def run_demo(env: LiberoEnv, demonstrator: ScriptedDemonstrator, init_state_inde
         perturbed.append(sent is not action)
         obs, success = env.step(sent)
         clock.record(action, success)
-        if clock.over(demonstrator.done):
+        if clock.over(demonstrator.done, lambda: demonstrator.ctx.scene.objects_at_rest()):
             break
     steps = len(actions)
     h = w = env.spec.image_size

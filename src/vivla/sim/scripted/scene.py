@@ -20,6 +20,8 @@ GRIP_OPEN, GRIP_CLOSE = -1.0, 1.0
 # episodes with a drawer to open serve as expert videos (the UR5e's role), not action targets.
 GRIP_HOLD = 0.0
 # Keep the wrist's last joint this far (rad) from its limit (the Panda's joint 7: +-2.9 rad).
+REST_SPEED = 0.02  # m/s: an object slower than this is at rest (``objects_at_rest``)
+REST_SPIN = 0.3   # rad/s: and turning slower than this
 WRIST_MARGIN = 0.35
 
 
@@ -204,6 +206,17 @@ class Scene:
 
     def fixture_names(self) -> list[str]:
         return [f for f in getattr(self.rs, "fixtures_dict", {}) if f in self.rs.obj_body_id]
+
+    def objects_at_rest(self, speed: float = REST_SPEED, spin: float = REST_SPIN) -> bool:
+        """Does every object move slower than ``speed`` (m/s) and turn slower than ``spin``
+        (rad/s)? A bottle tipping over turns fast while its origin barely moves."""
+        v = np.zeros(6)
+        for o in self.object_names():
+            mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_BODY,
+                                     self.body_id(o), v, 0)
+            if np.linalg.norm(v[3:]) >= speed or np.linalg.norm(v[:3]) >= spin:
+                return False
+        return True
 
     def has_object(self, name: str) -> bool:
         return name in self.rs.objects_dict
