@@ -217,12 +217,15 @@ def test_a_finished_plan_waits_for_the_scene_to_come_to_rest(rest, steps):
 
 @pytest.mark.sim
 def test_the_outcome_is_the_one_at_rest(goal_env, monkeypatch):
-    """libero_goal/9's bottle, let go upright on the rack's sloped shelf, tips over its lip
-    and falls to the table. The episode used to end with the hand's retreat, the bottle in
-    mid-air, and LIBERO's check of that instant (or of one step before) could call it a
-    success: the outcome must be the scene's at rest, which holding still does not change."""
+    """libero_goal/9's bottle, let go upright at the centre of the rack's region (over the
+    lip of its sloped shelf: ``uphill_shift`` off), tips over and falls to the table. The
+    episode used to end with the hand's retreat, the bottle in mid-air, and LIBERO's check of
+    that instant could call it a success: the outcome must be the scene's at rest, which
+    holding still does not change."""
     from vivla.sim.scripted import ScriptedDemonstrator, run_demo
+    from vivla.sim.scripted.primitives import pick_place
 
+    monkeypatch.setattr(pick_place, "UPHILL_SHIFT", 0.0)
     problem = dict(goal_env.robosuite_env.parsed_problem,
                    goal_state=[["on", "wine_bottle_1", "wine_rack_1_top_region"]])
     monkeypatch.setattr(goal_env.robosuite_env, "parsed_problem", problem)

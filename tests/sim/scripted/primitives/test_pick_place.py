@@ -245,6 +245,36 @@ def test_puts_the_bowl_on_top_of_the_cabinet(goal_env, monkeypatch):
     assert result.success and goal_env.check_success(), demo.ctx.failures
 
 
+def test_an_upright_bottle_stands_on_the_racks_sloped_shelf(goal_env, monkeypatch):
+    """libero_goal/9's goal: the region's centre lies over the lip of the wine rack's shelf,
+    which slopes 31 deg. The release goes 0.5 cm uphill of it, the bottle's bottom bridges
+    shelf and lip, and the bottle still stands when the scene is at rest (at the centre it
+    tipped over onto the table)."""
+    from vivla.sim.scripted import ScriptedDemonstrator, run_demo
+    from vivla.sim.scripted.primitives.pick_place import on_top, uphill_shift
+    from vivla.sim.scripted.scene import Scene
+
+    problem = dict(goal_env.robosuite_env.parsed_problem,
+                   goal_state=[["on", "wine_bottle_1", "wine_rack_1_top_region"]])
+    monkeypatch.setattr(goal_env.robosuite_env, "parsed_problem", problem)
+    goal_env.reset(init_state_index=0, seed=0, settle_steps=10)
+    scene = Scene(goal_env)
+    # the shift: uphill (the shelf rises toward -y), and none on the flat cabinet top
+    box = scene.region_box("wine_rack_1_top_region")
+    np.testing.assert_allclose(uphill_shift(scene, box.center[:2], box.hi[2] + 0.05),
+                               [0.0, -0.005], atol=1e-3)
+    flat, top = on_top(scene, "wooden_cabinet_1_top_side")
+    assert not uphill_shift(scene, flat.center[:2], top + 0.05).any()
+    demo = ScriptedDemonstrator(goal_env, rng=np.random.default_rng(0))
+    result = run_demo(goal_env, demo, init_state_index=0, seed=0, max_steps=400,
+                      post_success_steps=30)
+    scene = demo.ctx.scene
+    assert result.success and goal_env.check_success(), demo.ctx.failures
+    assert scene.objects_at_rest()
+    axis = scene.body_pose("wine_bottle_1")[1][:, 2]
+    assert axis[2] > math.cos(math.radians(20))          # upright
+
+
 @pytest.mark.parametrize(("task", "contain"), [(8, False), (1, True)])
 def test_objects_sharing_a_region_get_spots_their_footprints_apart(task, contain):
     """libero_10 task 8 puts two moka pots on a 15 cm stove: spread evenly over it they stood

@@ -313,9 +313,10 @@ def on_top(scene: Scene, target: str) -> tuple[Box, float]:
 def on_place(scene: Scene, target: str) -> Callable[[float], np.ndarray]:
     """Release point: object bottom 1.5 cm above the target's top (region or object), or, on a
     shallow object such as a plate, above its floor: a plate's floor lies 1.1 cm below its
-    rim, and a bowl dropped from higher rolled off it. Measured once, before anything is held
-    above the target (the ray would find the held object); a deeper holder (a bowl) keeps the
-    release above its rim, where the carried object still fits."""
+    rim, and a bowl dropped from higher rolled off it. On a sloped shelf, moved uphill as
+    far as ``uphill_shift`` says. Measured once, before anything is held above the target (the
+    ray would find the held object); a deeper holder (a bowl) keeps the release above its rim,
+    where the carried object still fits."""
     box, top = on_top(scene, target)
     holder = scene.region_owner(target) if scene.has_region(target) else target
     depth = 0.0
@@ -323,11 +324,46 @@ def on_place(scene: Scene, target: str) -> Callable[[float], np.ndarray]:
         surface = scene.surface_below(box.center[:2], top + 0.001)
         if surface is not None and 0.0 < top - surface <= SHALLOW_FLOOR:
             depth = top - surface
+    shift = uphill_shift(scene, box.center[:2], max(top, box.hi[2]) + SLOPE_RAY_FROM)
 
     def place(hang: float) -> np.ndarray:
         box, top = on_top(scene, target)
-        return np.array([box.center[0], box.center[1], top - depth + 0.015 + hang])
+        return np.array([box.center[0] + shift[0], box.center[1] + shift[1],
+                         top - depth + 0.015 + hang])
     return place
+
+
+SLOPE_MIN = math.radians(15)  # a support steeper than this is a sloped shelf
+SLOPE_PROBES = 0.005 * np.arange(-6, 7)   # where (m, from the release) its slope is measured
+SLOPE_RAY_FROM = 0.05         # the probing rays start this far above the target's box
+UPHILL_SHIFT = 0.005          # how far uphill of the region's centre the release goes there
+
+
+def uphill_shift(scene: Scene, xy: np.ndarray, z_from: float) -> np.ndarray:
+    """How far (x, y) to move a release at ``xy`` on a sloped shelf: UPHILL_SHIFT uphill.
+    libero_goal/9: the wine rack's shelf slopes 31 deg down to a lip, and its region's centre
+    lies over the lip. An upright bottle stands only with its bottom bridging the shelf and
+    the lip; let go at the centre, its downhill half overhung the lip and it tipped over onto
+    the table. Attempts 0-9: released 0.5 cm uphill it stood in 10 of 10 for each robot; 1 cm:
+    Panda 10, UR5e 9; 3 cm: Panda 0 (alone on the slope, it tipped forward over the lip).
+
+    The slope is the median rise between neighbouring rays along x and along y through ``xy``:
+    the lip and the drop past it are single steps among a dozen on the shelf (and the lower
+    shelf below slopes alike); on a flat support, a plate, a stove's grates, it is about 0."""
+    grad = np.zeros(2)
+    for axis in range(2):
+        heights = []
+        for t in SLOPE_PROBES:
+            p = xy.astype(float).copy()
+            p[axis] += t
+            heights.append(scene.surface_below(p, z_from))
+        if None in heights:
+            return np.zeros(2)
+        grad[axis] = float(np.median(np.diff(heights))) / float(SLOPE_PROBES[1] - SLOPE_PROBES[0])
+    slope = float(np.linalg.norm(grad))
+    if math.atan(slope) < SLOPE_MIN:
+        return np.zeros(2)
+    return UPHILL_SHIFT * grad / slope
 
 
 SPOT_GAP = 0.01      # the least room between the footprints of objects sharing a region
