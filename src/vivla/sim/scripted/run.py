@@ -21,8 +21,9 @@ class EpisodeClock:
     Success often fires while the object is still held (UR5e libero_10/8: 30 steps after it
     the pot was still being lowered); closed is also a fist that pushes; and a released
     object may still be falling when the hand has retreated (libero_goal/9: the wine bottle,
-    let go upright on the rack's sloped shelf, tips over its lip onto the table; the episode
-    ended while it fell, and LIBERO's check of that instant could call it a success). In all at most ``max_steps + post_success_steps`` steps."""
+    let go upright over the lip of the rack's sloped shelf, tipped onto the table; the
+    episode ended while it fell, and LIBERO's check of that instant could call it a
+    success). In all at most ``max_steps + post_success_steps`` steps."""
 
     max_steps: int
     post_success_steps: int = 0
