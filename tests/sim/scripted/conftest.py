@@ -33,3 +33,13 @@ def spatial_env():
     e = LiberoEnv(EnvSpec("libero_spatial", 1, image_size=64))
     yield e
     e.close()
+
+
+@pytest.fixture(scope="session")
+def microwave_env():
+    """libero_10 task 9: the yellow and white mug into the open microwave, then close it."""
+    from vivla.sim.env import EnvSpec, LiberoEnv
+
+    e = LiberoEnv(EnvSpec("libero_10", 9, cameras=(), image_size=32))
+    yield e
+    e.close()

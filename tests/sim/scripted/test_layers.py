@@ -16,7 +16,7 @@ LAYERS = [
     ["phases"],
     ["geometry"],
     ["grasps"],
-    ["primitives.pick_place", "primitives.push", "primitives.articulation"],
+    ["primitives.pick_place", "primitives.push", "primitives.articulation", "primitives.insert"],
     ["planner"],
     ["controller"],
     ["run"],

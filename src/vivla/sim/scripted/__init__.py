@@ -10,16 +10,18 @@ happened in the simulator (e.g. re-grasp after a missed grasp).
 Supported: ``in`` / ``on`` goals as ``pick_and_place`` (body, rim or knob
 grasp), ``on`` a table region for flat objects too wide to grasp as a push, and
 ``open`` / ``close`` / ``turnon`` via the articulation skills in
-``primitives.articulation``; ``plan_goal`` orders them. A new skill is a primitive
+``primitives.articulation``; ``in`` a fixture with a roof (a microwave) through its front,
+``primitives.insert``; ``plan_goal`` orders them. A new skill is a primitive
 generator plus a case in ``plan_goal``.
 
 Layers, each module importing only those above it in this list:
 
 - ``scene``: gripper geometry tables, the scene reader (``Scene``, ``Box``), rotations
-- ``phases``: ``Phase`` (one waypoint), ``EpisodeParams``, ``PlanContext``
-- ``geometry``: 2-D footprints, hulls and the hand's clearance
-- ``grasps``: body, rim and knob grasp choices
-- ``primitives``: ``pick_place``, ``push``, ``articulation`` (drawers, doors, knobs), side by side
+- ``phases``: ``Phase`` (one waypoint), ``release`` (the opening fingers), ``EpisodeParams``, ``PlanContext``
+- ``geometry``: 2-D footprints, hulls, the hand's clearance and the heights that pass over neighbours
+- ``grasps``: body, rim, knob and handle grasp choices
+- ``primitives``: ``pick_place``, ``push``, ``articulation`` (drawers, doors, knobs) and ``insert``
+  (through a roofed container's front opening), side by side
 - ``planner``: ``plan_goal``, from the BDDL goal to primitives
 - ``controller``: ``ScriptedDemonstrator``, the waypoint controller
 - ``run``: ``run_demo``, its ``DemoResult`` and ``EpisodeClock`` (when an episode ends)

@@ -99,3 +99,44 @@ def geom_box(scene: Scene, g: int) -> tuple[np.ndarray, np.ndarray]:
     signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
     w = (aabb[:3] + signs * aabb[3:]) @ scene.data.geom_xmat[g].reshape(3, 3).T + scene.data.geom_xpos[g]
     return w.min(0), w.max(0)
+
+
+APPROACH_CLEAR = 0.02   # the fingertips come down this far above a neighbour's top
+
+
+def approach_height(scene: Scene, obj: str, point: np.ndarray) -> float:
+    """How far above the grasp point the hand must wait so that its fingertips come down past
+    the neighbours within the palm's reach instead of sweeping through them on the way
+    (libero_10/1: approaching 6 cm above a 2 cm cream cheese box, the fingers toppled the
+    13 cm milk carton 3 cm beside it). Movable objects only: fixtures (a cabinet over a
+    drawer) would lift it above what it must reach into."""
+    g = scene.gripper
+    reach = g.hand_half[0]
+    tops = [scene.world_box(o).hi[2] for o in scene.object_names()
+            if o != obj and min_dist(footprint(scene, o), point[None, :2]) < reach]
+    return max(tops, default=-np.inf) + APPROACH_CLEAR + g.fingertip_below_site - point[2]
+
+
+def over_height(scene: Scene, obj: str, start: np.ndarray, end: np.ndarray) -> float | None:
+    """The height to rise to before going from ``start`` to ``end`` (grip-site positions) so
+    that the fingertips pass APPROACH_CLEAR above every other object within the palm's reach of
+    the way; None if the straight way is clear (libero_10/7: from the basket it had just
+    filled, the straight way down to the cream cheese swept the fingers through the basket's
+    rim and toppled it). Movable objects only, as in ``approach_height``."""
+    g = scene.gripper
+    reach = g.hand_half[0]
+    others = [(footprint(scene, o), scene.world_box(o).hi[2])
+              for o in scene.object_names() if o != obj]
+    need = None
+    for t in np.linspace(0.0, 1.0, 21):
+        at = start + t * (end - start)
+        for pts, top in others:
+            if top + APPROACH_CLEAR > at[2] - g.fingertip_below_site and \
+                    min_dist(pts, at[None, :2]) < reach:
+                z = top + APPROACH_CLEAR + g.fingertip_below_site
+                need = z if need is None else max(need, z)
+    return need
+
+
+def min_dist(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1)).min())

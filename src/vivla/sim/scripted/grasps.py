@@ -184,3 +184,34 @@ def grip_kind(scene: Scene, obj: str) -> str | None:
     if _knob_geoms(scene, obj) is not None:
         return "knob"
     return None
+
+
+HANDLE_STANDS_OUT = 0.015  # a handle's outer geom lies this much farther from the axis than the median
+HANDLE_GRIP_DOWN = 0.012   # the grip site this far below the top of the handle's outer part
+
+
+def handle_grasp(scene: Scene, obj: str) -> tuple[GraspChoice, np.ndarray, np.ndarray] | None:
+    """A top-down pinch across a mug's handle: (grasp, grip-site point, the handle's outward
+    horizontal direction), or None if ``obj`` has no handle.
+
+    The handle is the collision geom farthest from the object's vertical axis (the mean of its
+    geoms' centres), if it lies HANDLE_STANDS_OUT beyond the median geom. The fingers close
+    across it (the closing axis at right angles to the outward direction), so the hand is
+    narrow along the handle's direction: the object can go through an opening with the hand
+    left outside (libero_10/9's microwave, whose roof a hand above the mug would hit)."""
+    geoms = scene.collision_geoms(obj)
+    if len(geoms) < 3:
+        return None
+    centres = scene.data.geom_xpos[geoms][:, :2]
+    axis = centres.mean(0)
+    dist = np.linalg.norm(centres - axis, axis=1)
+    k = int(np.argmax(dist))
+    if dist[k] - float(np.median(dist)) < HANDLE_STANDS_OUT:
+        return None
+    lo, hi = geom_box(scene, int(geoms[k]))
+    outward = (centres[k] - axis) / dist[k]
+    across = np.array([-outward[1], outward[0]])
+    yaw = wrap_half_turn(math.atan2(across[1], across[0]) - math.pi / 2) + math.pi / 2
+    width = float(np.abs(across) @ (hi[:2] - lo[:2]))
+    point = np.array([*(0.5 * (lo[:2] + hi[:2])), hi[2] - HANDLE_GRIP_DOWN])
+    return GraspChoice(yaw, width, 0.0, 1.0), point, np.array([*outward, 0.0])

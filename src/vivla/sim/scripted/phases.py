@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vivla.config import DemoNoiseParams
-from vivla.sim.scripted.scene import Scene
+from vivla.sim.scripted.scene import GRIP_OPEN, Scene
 
 Target = Callable[[], tuple[np.ndarray, np.ndarray]]
 
@@ -51,3 +51,15 @@ class PlanContext:
     scene: Scene
     params: EpisodeParams
     failures: list[str] = field(default_factory=list)
+
+
+RELEASE_MIN_STEPS = 6   # the fingers open for at least this long
+RELEASE_MAX_STEPS = 20  # the opening fingers' longest wait for the object to come free
+
+
+def release(scene: Scene, obj: str, at: np.ndarray, rot: np.ndarray) -> Phase:
+    """Open the fingers where the hand is until the object no longer touches the gripper
+    (libero_object/2: a bottle's neck on a finger pad rose with the retreating hand after the
+    6 steps the release used to have)."""
+    return Phase("release", lambda: (at, rot), GRIP_OPEN, tol=0.0, min_steps=RELEASE_MIN_STEPS,
+                 max_steps=RELEASE_MAX_STEPS, until=lambda: not scene.gripper_touches(obj))

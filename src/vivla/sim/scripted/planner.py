@@ -18,6 +18,7 @@ from vivla.sim.scripted.primitives.articulation import (
     opened_drawer_box,
     turn_knob,
 )
+from vivla.sim.scripted.primitives.insert import front_opening, insert_through_front
 from vivla.sim.scripted.primitives.pick_place import (
     blocks_grasp,
     in_region_place,
@@ -79,6 +80,10 @@ def plan_goal(ctx: PlanContext, goal_state: list) -> list[Callable[[], Iterator[
             if name == "in":
                 if not scene.has_region(target):
                     raise UnsupportedTaskError(f"goal predicate 'in': target {target!r} is not a region")
+                opening = front_opening(scene, target)
+                if opening is not None:   # under a roof: in through the front, the hand outside
+                    middle.append(lambda o=obj, t=target, op=opening: insert_through_front(ctx, o, t, op))
+                    continue
                 if is_closed_drawer(scene, target) and target not in opened:
                     opened.add(target)
                     drawer = articulation(scene, target)

@@ -257,15 +257,21 @@ class Scene:
         c = self._geom_corners(obj)
         return Box(c.min(0), c.max(0))
 
-    def surface_below(self, xy: np.ndarray, z_from: float) -> float | None:
-        """Height of the first visible collision surface straight below (x, y, z_from), or
-        None (MuJoCo's ray skips geoms of alpha 0, which some LIBERO objects' are)."""
+    def ray(self, start: np.ndarray, direction: np.ndarray) -> tuple[float, int] | None:
+        """(distance, geom id) of the first visible collision geom along the unit
+        ``direction`` from ``start``, or None (MuJoCo's ray skips geoms of alpha 0, which some
+        LIBERO objects' are)."""
         geom = np.zeros(1, np.int32)
         groups = np.zeros(mujoco.mjNGROUP, np.uint8)
         groups[0] = 1   # robosuite puts collision geoms in group 0, visual meshes in 1
-        d = mujoco.mj_ray(self.model, self.data, np.array([xy[0], xy[1], z_from], float),
-                          np.array([0.0, 0.0, -1.0]), groups, 1, -1, geom)
-        return None if d < 0 else z_from - d
+        d = mujoco.mj_ray(self.model, self.data, np.asarray(start, float),
+                          np.asarray(direction, float), groups, 1, -1, geom)
+        return None if d < 0 else (float(d), int(geom[0]))
+
+    def surface_below(self, xy: np.ndarray, z_from: float) -> float | None:
+        """Height of the first visible collision surface straight below (x, y, z_from)."""
+        hit = self.ray(np.array([xy[0], xy[1], z_from]), -UP)
+        return None if hit is None else z_from - hit[0]
 
     def local_box(self, obj: str) -> Box:
         """Bounding box of the object in its own body frame (pose-independent shape)."""

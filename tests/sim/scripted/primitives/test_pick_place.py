@@ -108,7 +108,7 @@ def test_the_fingers_let_go_of_a_bottle_before_the_hand_retreats():
     from vivla.data.sources.scripted_demos import attempt_seed
     from vivla.sim.env import EnvSpec, LiberoEnv
     from vivla.sim.scripted import ScriptedDemonstrator, run_demo
-    from vivla.sim.scripted.primitives.pick_place import RELEASE_MAX_STEPS
+    from vivla.sim.scripted.phases import RELEASE_MAX_STEPS
     from vivla.sim.scripted.scene import Scene
 
     seed = attempt_seed(0, "libero_object", 2, 3, "Panda")
@@ -317,12 +317,8 @@ def test_the_hand_comes_down_past_tall_neighbours_not_through_them():
     top; and a way that would sweep the fingers through a basket's rim (libero_10/7, from the
     basket just filled to the next object) first rises over it."""
     from vivla.sim.env import EnvSpec, LiberoEnv
+    from vivla.sim.scripted.geometry import APPROACH_CLEAR, approach_height, over_height
     from vivla.sim.scripted.grasps import body_grasp_height
-    from vivla.sim.scripted.primitives.pick_place import (
-        APPROACH_CLEAR,
-        approach_height,
-        over_height,
-    )
     from vivla.sim.scripted.scene import Scene
 
     with LiberoEnv(EnvSpec("libero_10", 1, cameras=("agentview",), image_size=64)) as env:

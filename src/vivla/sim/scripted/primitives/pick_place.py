@@ -9,9 +9,12 @@ import numpy as np
 
 from vivla.sim.scripted.geometry import (
     CLEAR_OK,
+    approach_height,
     footprint,
     hand_clearance,
+    min_dist,
     object_widths,
+    over_height,
     wrap_half_turn,
 )
 from vivla.sim.scripted.grasps import (
@@ -22,7 +25,7 @@ from vivla.sim.scripted.grasps import (
     choose_knob_grasp,
     choose_rim_grasp,
 )
-from vivla.sim.scripted.phases import Phase, PlanContext
+from vivla.sim.scripted.phases import Phase, PlanContext, release
 from vivla.sim.scripted.scene import GRIP_CLOSE, GRIP_OPEN, Box, Scene, down_mat, wrap_turn
 
 
@@ -165,8 +168,8 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
     # off-centre (rim grasps, grasp noise), so shift the release by the measured offset.
     held = np.zeros(3)
     held[:2] = scene.body_pose(obj)[0][:2] - scene.eef_pos()[:2]
-    release = place(hang) - held
-    pre_place = release + p.approach_offset(horizontal_only=True)
+    release_at = place(hang) - held
+    pre_place = release_at + p.approach_offset(horizontal_only=True)
     yield Phase("transit", lambda: (np.array([pre_place[0], pre_place[1], carry_z]), rot),
                 GRIP_CLOSE, tol=0.015, max_steps=90)
     # Keep the palm (much wider than a basket) above the rim; the object hangs below it.
@@ -185,51 +188,12 @@ def pick_and_place(ctx: PlanContext, obj: str, place: Callable[[float], np.ndarr
     yield Phase("lower", lowered, GRIP_CLOSE, tol=0.01, speed=0.6, align_xy=0.02,
                 max_steps=max(50, math.ceil(drop / LOWER_RATE)))
     here = scene.eef_pos()
-    # Open until the object no longer touches the fingers (libero_object/2: a bottle's neck on a
-    # finger pad rose with the retreating hand after the 6 steps it used to have).
-    yield Phase("release", lambda: (here, rot), GRIP_OPEN, tol=0.0, min_steps=6,
-                max_steps=RELEASE_MAX_STEPS, until=lambda: not scene.gripper_touches(obj))
+    yield release(scene, obj, here, rot)
     yield Phase("retreat", lambda: (here + np.array([0, 0, 0.08]), rot), GRIP_OPEN, tol=0.02,
                 max_steps=30)
 
 
 LOWER_RATE = 0.004      # m per step the lower's step limit allows for its drop (50 steps: 20 cm)
-RELEASE_MAX_STEPS = 20  # the opening fingers' longest wait for the object to come free
-APPROACH_CLEAR = 0.02   # the fingertips come down this far above a neighbour's top
-
-
-def approach_height(scene: Scene, obj: str, point: np.ndarray) -> float:
-    """How far above the grasp point the hand must wait so that its fingertips come down past
-    the neighbours within the palm's reach instead of sweeping through them on the way
-    (libero_10/1: approaching 6 cm above a 2 cm cream cheese box, the fingers toppled the
-    13 cm milk carton 3 cm beside it). Movable objects only: fixtures (a cabinet over a
-    drawer) would lift it above what it must reach into."""
-    g = scene.gripper
-    reach = g.hand_half[0]
-    tops = [scene.world_box(o).hi[2] for o in scene.object_names()
-            if o != obj and _min_dist(footprint(scene, o), point[None, :2]) < reach]
-    return max(tops, default=-np.inf) + APPROACH_CLEAR + g.fingertip_below_site - point[2]
-
-
-def over_height(scene: Scene, obj: str, start: np.ndarray, end: np.ndarray) -> float | None:
-    """The height to rise to before going from ``start`` to ``end`` (grip-site positions) so
-    that the fingertips pass APPROACH_CLEAR above every other object within the palm's reach of
-    the way; None if the straight way is clear (libero_10/7: from the basket it had just
-    filled, the straight way down to the cream cheese swept the fingers through the basket's
-    rim and toppled it). Movable objects only, as in ``approach_height``."""
-    g = scene.gripper
-    reach = g.hand_half[0]
-    others = [(footprint(scene, o), scene.world_box(o).hi[2])
-              for o in scene.object_names() if o != obj]
-    need = None
-    for t in np.linspace(0.0, 1.0, 21):
-        at = start + t * (end - start)
-        for pts, top in others:
-            if top + APPROACH_CLEAR > at[2] - g.fingertip_below_site and \
-                    _min_dist(pts, at[None, :2]) < reach:
-                z = top + APPROACH_CLEAR + g.fingertip_below_site
-                need = z if need is None else max(need, z)
-    return need
 
 
 # ----------------------------------------------------------------------------------------
@@ -271,7 +235,7 @@ def freest_release(scene: Scene, obj: str, point: np.ndarray, close_yaw: float, 
         for dx in grid[0]:
             for dy in grid[1]:
                 at = point[:2] + (dx, dy)
-                gap = min((_min_dist(outline + at, pts) for pts, _ in others.values()),
+                gap = min((min_dist(outline + at, pts) for pts, _ in others.values()),
                           default=np.inf)
                 hand = np.array([*(at - offset), point[2]])
                 margin = min(hand_clearance(scene, obj, hand, close_yaw + turn, others) - CLEAR_OK,
@@ -450,7 +414,7 @@ def staging_place(scene: Scene, obj: str, keep_clear: Box):
             a = math.radians(deg)
             spot = centre + dist * np.array([math.cos(a), math.sin(a)])
             pts = outline + spot
-            free = min((_min_dist(pts, o) for o in others), default=1.0)
+            free = min((min_dist(pts, o) for o in others), default=1.0)
             clear = _gap_to_box(pts, keep_clear)
             reach = float(np.linalg.norm(spot - robot_xy))
             if reach > 0.75 or reach < 0.35:
@@ -464,7 +428,3 @@ def staging_place(scene: Scene, obj: str, keep_clear: Box):
     def place(hang: float) -> np.ndarray:
         return np.array([spot[0], spot[1], floor + 0.015 + hang])
     return place
-
-
-def _min_dist(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1)).min())
