@@ -41,7 +41,17 @@ def footprint(scene: Scene, obj: str, spacing: float = 0.005) -> np.ndarray:
     box = scene.local_box(obj)
     signs = np.array([[sx, sy, sz] for sx in (0, 1) for sy in (0, 1) for sz in (0, 1)])
     corners = pos + (box.lo + signs * box.size) @ mat.T
-    hull = _convex_hull(corners[:, :2])
+    return _outline(corners[:, :2], spacing)
+
+
+def geom_footprint(scene: Scene, g: int, spacing: float = 0.005) -> np.ndarray:
+    """Points on the outline of a geom's bounding box seen from above (a fixture's part)."""
+    return _outline(geom_corners(scene, g)[:, :2], spacing)
+
+
+def _outline(points: np.ndarray, spacing: float) -> np.ndarray:
+    """Points every ``spacing`` along the convex hull of 2-D ``points``."""
+    hull = _convex_hull(points)
     pts = []
     for a, b in zip(hull, np.roll(hull, -1, axis=0), strict=True):
         n = max(1, int(np.ceil(np.linalg.norm(b - a) / spacing)))
@@ -94,10 +104,15 @@ def object_widths(scene: Scene, obj: str) -> tuple[np.ndarray, np.ndarray, bool]
     return axes, widths, bool(widths[1] < 1.15 * widths[0])
 
 
-def geom_box(scene: Scene, g: int) -> tuple[np.ndarray, np.ndarray]:
+def geom_corners(scene: Scene, g: int) -> np.ndarray:
+    """The 8 world-frame corners of a geom's bounding box (in its own frame)."""
     aabb = scene.model.geom_aabb[g]
     signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
-    w = (aabb[:3] + signs * aabb[3:]) @ scene.data.geom_xmat[g].reshape(3, 3).T + scene.data.geom_xpos[g]
+    return (aabb[:3] + signs * aabb[3:]) @ scene.data.geom_xmat[g].reshape(3, 3).T + scene.data.geom_xpos[g]
+
+
+def geom_box(scene: Scene, g: int) -> tuple[np.ndarray, np.ndarray]:
+    w = geom_corners(scene, g)
     return w.min(0), w.max(0)
 
 
@@ -117,16 +132,18 @@ def approach_height(scene: Scene, obj: str, point: np.ndarray) -> float:
     return max(tops, default=-np.inf) + APPROACH_CLEAR + g.fingertip_below_site - point[2]
 
 
-def over_height(scene: Scene, obj: str, start: np.ndarray, end: np.ndarray) -> float | None:
+def over_height(scene: Scene, obj: str, start: np.ndarray, end: np.ndarray,
+                also: list[tuple[np.ndarray, float]] = ()) -> float | None:
     """The height to rise to before going from ``start`` to ``end`` (grip-site positions) so
     that the fingertips pass APPROACH_CLEAR above every other object within the palm's reach of
     the way; None if the straight way is clear (libero_10/7: from the basket it had just
     filled, the straight way down to the cream cheese swept the fingers through the basket's
-    rim and toppled it). Movable objects only, as in ``approach_height``."""
+    rim and toppled it). Movable objects only, as in ``approach_height``, and the (outline,
+    top) pairs in ``also`` (a fixture's part the caller knows is in the way)."""
     g = scene.gripper
     reach = g.hand_half[0]
     others = [(footprint(scene, o), scene.world_box(o).hi[2])
-              for o in scene.object_names() if o != obj]
+              for o in scene.object_names() if o != obj] + list(also)
     need = None
     for t in np.linspace(0.0, 1.0, 21):
         at = start + t * (end - start)

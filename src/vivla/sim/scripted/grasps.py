@@ -187,7 +187,7 @@ def grip_kind(scene: Scene, obj: str) -> str | None:
 
 
 HANDLE_STANDS_OUT = 0.015  # a handle's outer geom lies this much farther from the axis than the median
-HANDLE_GRIP_DOWN = 0.012   # the grip site this far below the top of the handle's outer part
+HANDLE_GRIP_DOWN = 0.02    # the grip site this far below the top of the handle's outer part
 
 
 def handle_grasp(scene: Scene, obj: str) -> tuple[GraspChoice, np.ndarray, np.ndarray] | None:

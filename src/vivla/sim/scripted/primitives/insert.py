@@ -7,7 +7,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vivla.sim.scripted.geometry import approach_height, geom_box, over_height
+from vivla.sim.scripted.geometry import (
+    CLEAR_OK,
+    approach_height,
+    geom_box,
+    geom_footprint,
+    hand_clearance,
+    over_height,
+)
 from vivla.sim.scripted.grasps import handle_grasp
 from vivla.sim.scripted.phases import Phase, PlanContext, release
 from vivla.sim.scripted.scene import (
@@ -23,6 +30,7 @@ INSERT_CLEARANCE = 0.03  # the carried object's bottom above the container's flo
 ROOF_CLEARANCE = 0.005   # and its top at least this far below the roof
 INSERT_RUN = 0.15        # the straight run (m) along the way in, from where it starts
 SET_DOWN = 0.004         # the bottom this far above the floor when the fingers open
+INSERT_SPEED = 0.7       # the way in (1 = 5 cm/step): quick, the Robotiq's handle grip creeps
 WITHDRAW = 0.06          # the open hand backs out this far before it rises
 HANDLE_FACING = 0.7      # the handle must point out of the opening within acos(0.7) = 45 deg
 
@@ -36,6 +44,7 @@ class FrontOpening:
     floor: float         # the floor's top (z)
     roof: float          # the roof's underside (z)
     middle: np.ndarray   # a point (x, y) on the line midway between the side walls
+    walls: tuple[float, float]   # the side walls' inner faces, as coordinates across the opening
 
 
 def front_opening(scene: Scene, region: str) -> FrontOpening | None:
@@ -73,9 +82,11 @@ def front_opening(scene: Scene, region: str) -> FrontOpening | None:
         return None
     lo, hi = geom_box(scene, roof[1])
     corners = np.array([[x, y] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])])
+    c = float(centre @ across)
     return FrontOpening(inward=inward, front=float((corners @ inward[:2]).min()),
                         floor=float(centre[2] - floor[0]), roof=float(centre[2] + roof[0]),
-                        middle=(centre + 0.5 * (reach[1] - reach[-1]) * across)[:2])
+                        middle=(centre + 0.5 * (reach[1] - reach[-1]) * across)[:2],
+                        walls=(c - reach[-1], c + reach[1]))
 
 
 def insert_through_front(ctx: PlanContext, obj: str, region: str,
@@ -102,12 +113,20 @@ def insert_through_front(ctx: PlanContext, obj: str, region: str,
     rot = down_mat(scene.reachable_close_yaw(grasp.yaw, [point, point + (stop - point[:2] @ inward[:2]) * inward]))
     pre = point + p.approach_offset() + UP * 0.07
     pre[2] = max(pre[2], point[2] + approach_height(scene, obj, point))
-    over = over_height(scene, obj, scene.eef_pos(), pre)
-    if over is not None and over > scene.eef_pos()[2] + 0.01:
+    # The container's open door stands beside the way (libero_10/9, inits 3 and 9: the fingers
+    # met it on the way to the handle and pushed it half shut, across the opening).
+    root = scene.body_id(scene.region_owner(region))
+    parts = [(geom_footprint(scene, gid), float(geom_box(scene, gid)[1][2]))
+             for gid in scene.collision_geoms(scene.region_owner(region))
+             if scene.model.geom_bodyid[gid] != root]
+    over = over_height(scene, obj, scene.eef_pos(), pre, also=parts)
+    if over is not None:
         here = scene.eef_pos()
-        yield Phase("rise_clear", lambda: (np.array([*here[:2], over]), rot), GRIP_OPEN,
-                    tol=0.015, max_steps=40)
-        yield Phase("over", lambda: (np.array([*pre[:2], max(over, pre[2])]), rot), GRIP_OPEN,
+        over = max(over, here[2], pre[2])   # as pick_and_place: the flat way then clears too
+        if over > here[2] + 0.01:
+            yield Phase("rise_clear", lambda: (np.array([*here[:2], over]), rot), GRIP_OPEN,
+                        tol=0.015, max_steps=40)
+        yield Phase("over", lambda: (np.array([*pre[:2], over]), rot), GRIP_OPEN,
                     tol=0.015, max_steps=80)
     yield Phase("approach", lambda: (pre, rot), GRIP_OPEN, tol=0.01, settle=0.004, max_steps=100)
     yield Phase("descend", lambda: (point, rot), GRIP_OPEN, tol=0.006, speed=0.6, align_xy=0.004,
@@ -122,19 +141,21 @@ def insert_through_front(ctx: PlanContext, obj: str, region: str,
     if clearance <= 0:
         ctx.failures.append(f"{obj} ({height:.3f} m) does not fit under {region}'s roof")
     carry_z = opening.floor + max(clearance, 0.0) + hang
-    # Level with the opening's mid-line, straight on from INSERT_RUN before the deepest point.
+    # Straight on from INSERT_RUN before the deepest point, on the line nearest the opening's
+    # middle that keeps the hand clear of the door.
     eef = scene.eef_pos()
-    held_across = (scene.body_pose(obj)[0][:2] - eef[:2]) @ np.array([-inward[1], inward[0]])
     across = np.array([-inward[1], inward[0], 0.0])
-    mid = float(opening.middle @ across[:2]) - held_across
-    deep = across * mid + inward * stop
-    start = across * mid + inward * min(float(eef[:2] @ inward[:2]), stop - INSERT_RUN)
+    held_across = float((scene.body_pose(obj)[0][:2] - eef[:2]) @ across[:2])
+    start_in = min(float(eef[:2] @ inward[:2]), stop - INSERT_RUN)
+    line = _clear_line(scene, obj, opening, rot, held_across, carry_z, (start_in, stop), parts)
+    deep = across * line + inward * stop
+    start = across * line + inward * start_in
     yield Phase("raise", lambda: (np.array([*eef[:2], max(carry_z, eef[2])]), rot), GRIP_CLOSE,
                 tol=0.01, speed=0.5, max_steps=40)
     yield Phase("line_up", lambda: (np.array([start[0], start[1], carry_z]), rot), GRIP_CLOSE,
                 tol=0.01, speed=0.5, max_steps=80)
     yield Phase("go_in", lambda: (np.array([deep[0], deep[1], carry_z]), rot), GRIP_CLOSE,
-                tol=0.006, speed=0.4, max_steps=80)
+                tol=0.006, speed=INSERT_SPEED, max_steps=80)
     yield Phase("set_down", lambda: (np.array([deep[0], deep[1], opening.floor + SET_DOWN + hang]),
                                      rot), GRIP_CLOSE, tol=0.006, speed=0.3, max_steps=40)
     here = scene.eef_pos()
@@ -142,3 +163,37 @@ def insert_through_front(ctx: PlanContext, obj: str, region: str,
     out = here - WITHDRAW * inward
     yield Phase("withdraw", lambda: (out, rot), GRIP_OPEN, tol=0.01, max_steps=30)
     yield Phase("retreat", lambda: (out + UP * 0.10, rot), GRIP_OPEN, tol=0.02, max_steps=30)
+
+
+LINE_STEP = 0.005   # the grid (m) of ways in tried across the opening
+WALL_GAP = 0.005    # the object's box keeps this far from the side walls
+
+
+def _clear_line(scene: Scene, obj: str, opening: FrontOpening, rot: np.ndarray,
+                held_across: float, z: float, along: tuple[float, float],
+                parts: list[tuple[np.ndarray, float]]) -> float:
+    """The hand's line (its coordinate across the opening) for the way in: the one nearest the
+    opening's middle whose hand stays CLEAR_OK from ``parts`` (the open door) at every point
+    of the way (``along``: from, to, along ``inward``), the object inside the side walls; if
+    none, the clearest. libero_10/9 init 9: on the middle line the hand's end (the Panda's
+    palm, 21 cm along the closing axis) met the door, 81 deg open, and stopped 23 cm short."""
+    inward = opening.inward
+    across = np.array([-inward[1], inward[0], 0.0])
+    half = 0.5 * float(np.abs(across) @ scene.world_box(obj).size)
+    lo, hi = opening.walls[0] + half + WALL_GAP, opening.walls[1] - half - WALL_GAP
+    mid = float(opening.middle @ across[:2])
+    if hi < lo:
+        return mid - held_across
+    offsets = sorted(np.arange(lo, hi + 1e-9, LINE_STEP), key=lambda c: abs(c - mid))
+    yaw = float(np.arctan2(rot[1, 0], rot[0, 0]))
+    obstacles = {f"part{k}": part for k, part in enumerate(parts)}
+    best = None
+    for c in offsets:
+        line = c - held_across
+        clear = min(hand_clearance(scene, obj, across * line + inward * d + UP * z, yaw, obstacles)
+                    for d in np.linspace(*along, 8))
+        if clear >= CLEAR_OK:
+            return line
+        if best is None or clear > best[0]:
+            best = (clear, line)
+    return best[1] if best is not None else mid - held_across
