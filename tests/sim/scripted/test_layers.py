@@ -16,7 +16,7 @@ LAYERS = [
     ["phases"],
     ["geometry"],
     ["grasps"],
-    ["primitives.pick_place", "primitives.push", "primitives.articulation", "primitives.insert"],
+    ["primitives.pick_place", "primitives.drag", "primitives.articulation", "primitives.insert"],
     ["planner"],
     ["controller"],
     ["run"],
@@ -102,8 +102,8 @@ def test_the_checks_see_the_imports():
     """The import walk finds a lower layer's module and flags a higher one (no false pass)."""
     tree = ast.parse("from vivla.sim.scripted.planner import plan_goal\n"
                      "from vivla.sim.scripted import scene\n"
-                     "from vivla.sim.scripted.primitives import push\n")
-    assert scripted_imports(tree, "grasps") == {"planner", "scene", "primitives.push"}
+                     "from vivla.sim.scripted.primitives import drag\n")
+    assert scripted_imports(tree, "grasps") == {"planner", "scene", "primitives.drag"}
     assert scripted_imports(ast.parse("from .geometry import footprint"), "grasps") == {"geometry"}
 
 

@@ -8,7 +8,7 @@ primitive is a generator of waypoint *phases*, so it can branch on what
 happened in the simulator (e.g. re-grasp after a missed grasp).
 
 Supported: ``in`` / ``on`` goals as ``pick_and_place`` (body, rim or knob
-grasp), ``on`` a table region for flat objects too wide to grasp as a push, and
+grasp), ``on`` a table region for a plate too wide to grasp as a drag (``primitives.drag``), and
 ``open`` / ``close`` / ``turnon`` via the articulation skills in
 ``primitives.articulation``; ``in`` a fixture with a roof (a microwave) through its front,
 ``primitives.insert``; ``plan_goal`` orders them. A new skill is a primitive
@@ -20,7 +20,7 @@ Layers, each module importing only those above it in this list:
 - ``phases``: ``Phase`` (one waypoint), ``release`` (the opening fingers), ``EpisodeParams``, ``PlanContext``
 - ``geometry``: 2-D footprints, hulls, the hand's clearance and the heights that pass over neighbours
 - ``grasps``: body, rim, knob and handle grasp choices
-- ``primitives``: ``pick_place``, ``push``, ``articulation`` (drawers, doors, knobs) and ``insert``
+- ``primitives``: ``pick_place``, ``drag``, ``articulation`` (drawers, doors, knobs) and ``insert``
   (through a roofed container's front opening), side by side
 - ``planner``: ``plan_goal``, from the BDDL goal to primitives
 - ``controller``: ``ScriptedDemonstrator``, the waypoint controller

@@ -18,6 +18,7 @@ from vivla.sim.scripted.primitives.articulation import (
     opened_drawer_box,
     turn_knob,
 )
+from vivla.sim.scripted.primitives.drag import drag_to_region
 from vivla.sim.scripted.primitives.insert import front_opening, insert_through_front
 from vivla.sim.scripted.primitives.pick_place import (
     blocks_grasp,
@@ -28,7 +29,6 @@ from vivla.sim.scripted.primitives.pick_place import (
     spot_in,
     staging_place,
 )
-from vivla.sim.scripted.primitives.push import push_to_region
 from vivla.sim.scripted.scene import UnsupportedTaskError
 
 
@@ -73,7 +73,7 @@ def plan_goal(ctx: PlanContext, goal_state: list) -> list[Callable[[], Iterator[
             align, inside = None, None
             if grip is None:
                 if name == "on" and scene.has_region(target) and scene.region_owner(target) is None:
-                    middle.append(lambda o=obj, t=target: push_to_region(ctx, o, t))
+                    middle.append(lambda o=obj, t=target: drag_to_region(ctx, o, t))
                     continue
                 raise UnsupportedTaskError(
                     f"goal predicate {name!r}: {obj!r} is too wide for a top-down grasp")
