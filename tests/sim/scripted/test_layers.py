@@ -25,7 +25,7 @@ LAYER = {m: i for i, layer in enumerate(LAYERS) for m in layer}
 
 
 def module_names() -> dict[str, Path]:
-    """Dotted name below the package (``primitives.push``; a package: ``primitives``, the
+    """Dotted name below the package (``primitives.drag``; a package: ``primitives``, the
     top package: "") -> file."""
     out = {}
     for path in sorted(SRC.rglob("*.py")):

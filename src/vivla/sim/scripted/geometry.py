@@ -1,8 +1,10 @@
-"""2-D geometry of the scene from above: footprints, hulls, the hand's clearance, widths."""
+"""2-D geometry of the scene from above: footprints, hulls, the hand's clearance, widths, and
+the heights at which the fingertips pass over the neighbours."""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -133,7 +135,7 @@ def approach_height(scene: Scene, obj: str, point: np.ndarray) -> float:
 
 
 def over_height(scene: Scene, obj: str, start: np.ndarray, end: np.ndarray,
-                also: list[tuple[np.ndarray, float]] = ()) -> float | None:
+                also: Sequence[tuple[np.ndarray, float]] = ()) -> float | None:
     """The height to rise to before going from ``start`` to ``end`` (grip-site positions) so
     that the fingertips pass APPROACH_CLEAR above every other object within the palm's reach of
     the way; None if the straight way is clear (libero_10/7: from the basket it had just

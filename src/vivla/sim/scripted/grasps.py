@@ -1,4 +1,5 @@
-"""Top-down grasp choices: across an object's body, on a bowl's rim, or on a lid's knob."""
+"""Top-down grasp choices: across an object's body, on a bowl's rim, on a lid's knob, or across
+a mug's handle."""
 
 from __future__ import annotations
 

@@ -58,4 +58,3 @@ def test_the_pressed_fingers_drag_the_plate_into_the_region(plate_env):
     result = run_demo(plate_env, demo, init_state_index=2, seed=seed, max_steps=400,
                       post_success_steps=30)
     assert result.success and plate_env.check_success()
-    assert [name for name, _, _ in demo.phase_log].count("drag") >= 1

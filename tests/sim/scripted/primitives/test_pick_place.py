@@ -108,7 +108,7 @@ def test_the_fingers_let_go_of_a_bottle_before_the_hand_retreats():
     from vivla.data.sources.scripted_demos import attempt_seed
     from vivla.sim.env import EnvSpec, LiberoEnv
     from vivla.sim.scripted import ScriptedDemonstrator, run_demo
-    from vivla.sim.scripted.phases import RELEASE_MAX_STEPS
+    from vivla.sim.scripted.phases import RELEASE_MAX_STEPS, RELEASE_MIN_STEPS
     from vivla.sim.scripted.scene import Scene
 
     seed = attempt_seed(0, "libero_object", 2, 3, "Panda")
@@ -128,7 +128,7 @@ def test_the_fingers_let_go_of_a_bottle_before_the_hand_retreats():
                           post_success_steps=30)
         assert result.success and env.check_success()
         release = [steps for name, steps, _ in demo.phase_log if name == "release"]
-        assert release and 6 < release[0] < RELEASE_MAX_STEPS   # it ended on contact, not time
+        assert release and RELEASE_MIN_STEPS < release[0] < RELEASE_MAX_STEPS   # on contact, not time
         assert all(touching["carry_up"]) and not any(touching["retreat"])
 
 

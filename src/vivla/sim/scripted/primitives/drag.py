@@ -55,6 +55,7 @@ def drag_to_region(ctx: PlanContext, obj: str, region: str) -> Iterator[Phase]:
     if floor is None or box.hi[2] - floor < 0.005:
         raise UnsupportedTaskError(f"{obj!r} has no rim to drag it by")
     depth = box.hi[2] - floor   # the floor, measured from the plate's top (it does not tilt)
+    # varied by at most 2.3 mm, inside DRAG_GAP's and SPOT_MARGIN's room
     spot = drag_spot(scene, obj, region) + p.approach_offset(horizontal_only=True)[:2] * 0.3
     legs = drag_legs(scene, obj, centre, spot)
     goal_pred = ["on", obj, region]
@@ -130,10 +131,10 @@ def outline(scene: Scene, name: str, spacing: float = 0.005) -> np.ndarray:
     return footprint(scene, name, spacing)
 
 
-def _gaps(scene: Scene, obj: str, shape: np.ndarray, at: np.ndarray) -> dict[str, float]:
-    """The distance from ``obj``'s outline ``shape`` moved to centre ``at`` to each neighbour."""
+def _gaps(neighbours: dict, shape: np.ndarray, at: np.ndarray) -> dict[str, float]:
+    """The distance from an outline ``shape`` moved to centre ``at`` to each neighbour."""
     moved = shape + at
-    return {n: min_dist(moved, pts) for n, (pts, _) in _neighbours(scene, obj).items()}
+    return {n: min_dist(moved, pts) for n, (pts, _) in neighbours.items()}
 
 
 def drag_spot(scene: Scene, obj: str, region: str) -> np.ndarray:
@@ -143,6 +144,7 @@ def drag_spot(scene: Scene, obj: str, region: str) -> np.ndarray:
     of the stove's front region, so the plate goes to the region's back."""
     box = scene.region_box(region)
     shape = outline(scene, obj) - footprint(scene, obj).mean(0)
+    neighbours = _neighbours(scene, obj)
     centre = box.center[:2]
     axes = [np.arange(box.lo[i] + SPOT_MARGIN, box.hi[i] - SPOT_MARGIN + 1e-9, SPOT_STEP)
             for i in range(2)]
@@ -150,7 +152,7 @@ def drag_spot(scene: Scene, obj: str, region: str) -> np.ndarray:
                    key=lambda s: float(np.linalg.norm(s - centre)))
     best = None
     for s in spots or [centre]:
-        gap = min(_gaps(scene, obj, shape, s).values(), default=np.inf)
+        gap = min(_gaps(neighbours, shape, s).values(), default=np.inf)
         if gap >= DRAG_GAP:
             return s
         if best is None or gap > best[0]:
@@ -165,7 +167,8 @@ def drag_legs(scene: Scene, obj: str, start: np.ndarray, spot: np.ndarray) -> li
     never nearer than it starts); if none does, the clearest. libero_goal/5: the straight way
     would drag the plate into the cream cheese, and straight along y it brushes the cheese."""
     shape = outline(scene, obj) - footprint(scene, obj).mean(0)
-    need = {n: min(DRAG_GAP / 2, g - 0.002) for n, g in _gaps(scene, obj, shape, start).items()}
+    neighbours = _neighbours(scene, obj)
+    need = {n: min(DRAG_GAP / 2, g - 0.002) for n, g in _gaps(neighbours, shape, start).items()}
     corners = [np.array([start[0] + d, spot[1]]) for d in CORNER_SHIFTS]
     corners += [np.array([spot[0], start[1] + d]) for d in CORNER_SHIFTS]
     ways = [[spot]] + sorted(([c, spot] for c in corners), key=lambda w: float(
@@ -176,7 +179,7 @@ def drag_legs(scene: Scene, obj: str, start: np.ndarray, spot: np.ndarray) -> li
         for w in way:
             points += [at + t * (w - at) for t in np.linspace(0.0, 1.0, 11)[1:]]
             at = w
-        margin = min((g - need[n] for q in points for n, g in _gaps(scene, obj, shape, q).items()),
+        margin = min((g - need[n] for q in points for n, g in _gaps(neighbours, shape, q).items()),
                      default=np.inf)
         if margin >= 0:
             return way

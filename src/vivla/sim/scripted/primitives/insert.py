@@ -50,27 +50,28 @@ class FrontOpening:
 def front_opening(scene: Scene, region: str) -> FrontOpening | None:
     """The opening of the fixture that owns ``region``, if the region lies under a roof of it,
     with walls on three sides: rays from the region's centre up, down and along the four
-    horizontal axes, where a wall is a collision geom of the fixture's own body (not its door,
-    nor anything movable). None for a region open above, a movable container's, or a drawer's
-    (the drawer's floor moves with it: it is not the fixture's own body).
+    horizontal axes. Roof and floor must be collision geoms of the fixture's own body, a side
+    wall any of its parts (a closed door walls the opening); what is movable is no wall. None
+    for a region open above, a movable container's, or a drawer's (the drawer's floor moves
+    with it: it is not the fixture's own body).
     """
     owner = scene.region_owner(region) if scene.has_region(region) else None
     if owner is None or scene.has_object(owner):
         return None
     root = scene.body_id(owner)
+    parts = {int(scene.model.geom_bodyid[g]) for g in scene.collision_geoms(owner)}
     centre = scene.region_box(region).center
 
-    def wall(direction: np.ndarray) -> tuple[float, int] | None:
+    def hit_on(direction: np.ndarray, bodies: set[int]) -> tuple[float, int] | None:
         hit = scene.ray(centre, direction)
-        if hit is None or scene.model.geom_bodyid[hit[1]] != root:
-            return None
-        return hit
+        return hit if hit is not None and int(scene.model.geom_bodyid[hit[1]]) in bodies else None
 
-    roof, floor = wall(UP), wall(-UP)
+    roof, floor = hit_on(UP, {root}), hit_on(-UP, {root})
     if roof is None or floor is None:
         return None
     axes = [np.array(v, float) for v in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0))]
-    sides = [(v, wall(v)) for v in axes]
+    # A side is walled by any part of the fixture, its door too: a closed door is no opening.
+    sides = [(v, hit_on(v, parts)) for v in axes]
     open_sides = [v for v, hit in sides if hit is None]
     if len(open_sides) != 1:
         return None
@@ -139,8 +140,8 @@ def insert_through_front(ctx: PlanContext, obj: str, region: str,
     height = scene.world_box(obj).size[2]
     clearance = min(INSERT_CLEARANCE, opening.roof - ROOF_CLEARANCE - height - opening.floor)
     if clearance <= 0:
-        ctx.failures.append(f"{obj} ({height:.3f} m) does not fit under {region}'s roof")
-    carry_z = opening.floor + max(clearance, 0.0) + hang
+        raise UnsupportedTaskError(f"{obj!r} ({height:.3f} m) does not fit under {region!r}'s roof")
+    carry_z = opening.floor + clearance + hang
     # Straight on from INSERT_RUN before the deepest point, on the line nearest the opening's
     # middle that keeps the hand clear of the door.
     eef = scene.eef_pos()
@@ -158,9 +159,9 @@ def insert_through_front(ctx: PlanContext, obj: str, region: str,
                 tol=0.006, speed=INSERT_SPEED, max_steps=80)
     yield Phase("set_down", lambda: (np.array([deep[0], deep[1], opening.floor + SET_DOWN + hang]),
                                      rot), GRIP_CLOSE, tol=0.006, speed=0.3, max_steps=40)
-    here = scene.eef_pos()
-    yield release(scene, obj, here, rot)
-    out = here - WITHDRAW * inward
+    set_at = scene.eef_pos()
+    yield release(scene, obj, set_at, rot)
+    out = set_at - WITHDRAW * inward
     yield Phase("withdraw", lambda: (out, rot), GRIP_OPEN, tol=0.01, max_steps=30)
     yield Phase("retreat", lambda: (out + UP * 0.10, rot), GRIP_OPEN, tol=0.02, max_steps=30)
 
@@ -196,4 +197,4 @@ def _clear_line(scene: Scene, obj: str, opening: FrontOpening, rot: np.ndarray,
             return line
         if best is None or clear > best[0]:
             best = (clear, line)
-    return best[1] if best is not None else mid - held_across
+    return best[1]
