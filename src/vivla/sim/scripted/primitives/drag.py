@@ -43,8 +43,8 @@ def drag_to_region(ctx: PlanContext, obj: str, region: str) -> Iterator[Phase]:
     """Drag a plate into a free region of the table, around its neighbours.
 
     The plate's spot in the region is the one nearest the region's centre that keeps DRAG_GAP
-    from the neighbours (``drag_spot``); the way there is straight or two legs along the
-    table's axes, whichever its footprint sweeps clear (``drag_legs``). For each leg the closed
+    from the neighbours (``drag_spot``); the way there is straight or turns at one corner,
+    whichever its outline sweeps clear (``drag_legs``). For each leg the closed
     fingers press on the plate's floor at its centre and lead its centre by DRAG_LEAD towards
     the waypoint until it is there; between legs they lift and press again at the new centre.
     """
@@ -54,7 +54,7 @@ def drag_to_region(ctx: PlanContext, obj: str, region: str) -> Iterator[Phase]:
     floor = scene.surface_below(centre, box.hi[2] + 0.001)
     if floor is None or box.hi[2] - floor < 0.005:
         raise UnsupportedTaskError(f"{obj!r} has no rim to drag it by")
-    depth = box.hi[2] - floor   # the floor, measured from the plate's top (it does not tilt)
+    depth = box.hi[2] - floor   # the floor below the plate's top: found again after each leg
     # varied by at most 2.3 mm, inside DRAG_GAP's and SPOT_MARGIN's room
     spot = drag_spot(scene, obj, region) + p.approach_offset(horizontal_only=True)[:2] * 0.3
     legs = drag_legs(scene, obj, centre, spot)
