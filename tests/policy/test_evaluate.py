@@ -44,11 +44,14 @@ def test_condition_samples_replace_exactly_one_input():
     samples = [make_sample(model.config, "full", seed=k) for k in range(4)]
     for k, s in enumerate(samples):
         s.state = np.random.default_rng(k).normal(size=8)
+        s.instruction = f"sample {k}"
     tasks = np.array([0, 0, 1, 1])
     conds = condition_samples(samples, tasks, seed=0)
-    for s, o, n, sh in zip(samples, conds["other_task_video"], conds["no_video"],
-                           conds["shuffled_observation"], strict=True):
+    for s, o, n, sh, i in zip(samples, conds["other_task_video"], conds["no_video"],
+                              conds["shuffled_observation"], conds["other_task_instruction"],
+                              strict=True):
         assert o.observation is s.observation and o.video is not s.video
+        assert i.video is s.video and i.observation is s.observation
         assert n.video is None and n.kind == "no_video" and n.observation is s.observation
         assert sh.video is s.video and sh.observation is not s.observation
         assert not np.array_equal(sh.state, s.state)
@@ -56,6 +59,9 @@ def test_condition_samples_replace_exactly_one_input():
     moved = [next(j for j, t in enumerate(samples) if t.video is o.video)
              for o in conds["other_task_video"]]
     assert (tasks[moved] != tasks).all()
+    told = [next(j for j, t in enumerate(samples) if t.instruction == i.instruction)
+            for i in conds["other_task_instruction"]]
+    assert (tasks[told] != tasks).all()
 
 
 def test_policy_eval_says_when_the_model_did_not_learn(policy_project, tmp_path, caplog):

@@ -46,9 +46,10 @@ def test_pretrain_posttrain_eval_and_act(policy_project, tmp_path):
             assert m["samples"] == 4
             gains = {"no_video_l1_ratio", "shuffled_observation_l1_ratio"}
             if split == "seen_heldout":          # 3 seen tasks; the unseen split has one
-                gains.add("other_task_video_l1_ratio")
+                gains |= {"other_task_video_l1_ratio", "other_task_instruction_l1_ratio"}
             else:
                 assert "one task" in m["other_task_video"]["skipped"]
+                assert "one task" in m["other_task_instruction"]["skipped"]
             assert set(m["gains"]) == gains
             full = m["full"]
             assert 0 <= full["agent_code_accuracy"] <= 1 and 0 <= full["gripper_agreement"] <= 1

@@ -1,4 +1,5 @@
-"""The graded measure: a scripted pick and place approaches and lifts its object; a still arm does not."""
+"""The graded measure: a scripted pick and place approaches, closes on and lifts its object; a
+still arm does none of it."""
 
 import numpy as np
 import pytest
@@ -23,8 +24,11 @@ def test_progress_separates_a_pick_from_a_still_arm():
         demo.reset()
         moving = TaskProgress(env)
         for _ in range(120):
-            env.step(demo.act())
-            moving.update()
+            action = demo.act()
+            env.step(action)
+            moving.update(action)
     s, m = still.summary(), moving.summary()
     assert s["lifted"] is False and m["lifted"] is True
     assert m["closest_approach_m"] < 0.05 < s["closest_approach_m"]
+    assert s["first_close_offset_m"] is None          # the still arm never closed
+    assert np.linalg.norm(m["first_close_offset_m"]) < 0.05   # the pick closed at its object

@@ -145,7 +145,7 @@ class Simulator:
         for k in range(n):
             action = actions[k] if actions is not None else self.controller(self.obs)
             self.obs, success = self.env.step(action)
-            self.progress.update()
+            self.progress.update(action)
             steps += 1
             if camera is not None:
                 frames.append(self.obs["images"][camera])

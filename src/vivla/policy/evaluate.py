@@ -9,6 +9,7 @@ with it (DESIGN "How we know a model learned"):
 - ``full``: the right expert video;
 - ``no_video``: the video removed;
 - ``other_task_video``: the expert video of another task's sample;
+- ``other_task_instruction``: the instruction of another task's sample (the right video);
 - ``shuffled_observation``: the observation (image and state) of another sample.
 
 Reported per split and condition: action L1 (normalised and robot units), its ratio to
@@ -36,7 +37,8 @@ from vivla.policy.data import PairDataset, SampleMix, step_rng
 from vivla.policy.train import MERGED_DIR, dataset
 
 log = logging.getLogger(__name__)
-CONDITIONS = ("full", "no_video", "other_task_video", "shuffled_observation")
+CONDITIONS = ("full", "no_video", "other_task_video", "other_task_instruction", "shuffled_observation")
+ONE_TASK_SKIPPED = "the split has one task: no other task's video or instruction"
 ARM = slice(0, 6)
 GRIPPER = 6
 
@@ -104,8 +106,9 @@ def other_indices(n: int, rng: np.random.Generator, groups: np.ndarray | None = 
 def condition_samples(samples: list[PolicySample], tasks: np.ndarray, seed: int,
                       video_tasks: np.ndarray | None = None) -> dict[str, list[PolicySample]]:
     """The full samples and their input ablations (same targets, one input replaced);
-    ``other_task_video`` (a video whose task, ``video_tasks``, is not the sample's) only
-    when the samples span two tasks or more."""
+    ``other_task_video`` (a video whose task, ``video_tasks``, is not the sample's) and
+    ``other_task_instruction`` (another task's sample's instruction) only when the samples
+    span two tasks or more."""
     rng = np.random.default_rng(seed)
     shuffled = other_indices(len(samples), rng)
     out = {
@@ -120,6 +123,9 @@ def condition_samples(samples: list[PolicySample], tasks: np.ndarray, seed: int,
         out["other_task_video"] = [replace(s, video=samples[j].video, video_times=samples[j].video_times,
                                            expert_codes=samples[j].expert_codes)
                                    for s, j in zip(samples, other, strict=True)]
+        told = other_indices(len(samples), rng, tasks)
+        out["other_task_instruction"] = [replace(s, instruction=samples[j].instruction)
+                                         for s, j in zip(samples, told, strict=True)]
     return out
 
 
@@ -165,8 +171,8 @@ def score_split(model: ViVLAForActionPrediction, builder: SequenceBuilder, data:
     full = out["full"]
     out["gains"] = {f"{c}_l1_ratio": out[c]["action_l1_ratio"] - full["action_l1_ratio"]
                     for c in CONDITIONS[1:] if c in out}
-    if "other_task_video" not in out:
-        out["other_task_video"] = {"skipped": "the split has one task: no other task's video"}
+    for name in ("other_task_video", "other_task_instruction"):
+        out.setdefault(name, {"skipped": ONE_TASK_SKIPPED})
     return out
 
 

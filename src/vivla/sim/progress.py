@@ -7,7 +7,10 @@ evaluation only) for the movable objects a task's goal names (LIBERO's
 
 - ``closest_approach_m``: the smallest distance from the grip site to a goal object;
 - ``max_lift_m``: the largest rise of a goal object above its height after settling;
-- ``lifted``: that rise exceeded ``LIFT_M`` (the object was grasped and raised).
+- ``lifted``: that rise exceeded ``LIFT_M`` (the object was grasped and raised);
+- ``first_close_offset_m``: where the nearest goal object was, relative to the grip site
+  (x, y, z, world frame), when the gripper was first commanded closed: a grasp that misses
+  shows whether the hand closed too high (z < 0: the object below) or beside the object.
 
 Tasks whose goal moves no object (open a drawer, turn on the stove) report the
 articulation-free fields as None.
@@ -45,6 +48,7 @@ class TaskProgress:
         self.error = ""
         self.closest = np.inf
         self.lift = 0.0
+        self.close_offset: list[float] | None = None
         try:
             self.scene = Scene(env)
             self.objects = goal_objects(env)
@@ -52,24 +56,31 @@ class TaskProgress:
         except Exception as err:  # any failure of the measure is reported, not raised
             self.objects, self.error = [], f"{type(err).__name__}: {err}"
 
-    def update(self) -> None:
+    def update(self, action: np.ndarray | None = None) -> None:
+        """``action``: the one just sent (LIBERO's, gripper last: > 0 closes), if known."""
         if not self.objects or self.error:
             return
         try:
             eef = self.scene.eef_pos()
+            offsets = []
             for o in self.objects:
                 pos = self.scene.body_pose(o)[0]
+                offsets.append(pos - eef)
                 self.closest = min(self.closest, float(np.linalg.norm(pos - eef)))
                 self.lift = max(self.lift, float(pos[2]) - self.start_z[o])
+            if self.close_offset is None and action is not None and float(action[-1]) > 0:
+                nearest = min(offsets, key=lambda v: float(np.linalg.norm(v)))
+                self.close_offset = [round(float(v), 4) for v in nearest]
         except Exception as err:
             self.error = f"{type(err).__name__}: {err}"
 
     def summary(self) -> dict[str, Any]:
         if self.error:
             return {"goal_objects": self.objects, "closest_approach_m": None, "max_lift_m": None,
-                    "lifted": None, "error": self.error}
+                    "lifted": None, "first_close_offset_m": None, "error": self.error}
         if not self.objects:
             return {"goal_objects": [], "closest_approach_m": None, "max_lift_m": None,
-                    "lifted": None}
+                    "lifted": None, "first_close_offset_m": None}
         return {"goal_objects": self.objects, "closest_approach_m": round(self.closest, 4),
-                "max_lift_m": round(self.lift, 4), "lifted": bool(self.lift > LIFT_M)}
+                "max_lift_m": round(self.lift, 4), "lifted": bool(self.lift > LIFT_M),
+                "first_close_offset_m": self.close_offset}
