@@ -47,11 +47,14 @@ def test_condition_samples_replace_exactly_one_input():
         s.instruction = f"sample {k}"
     tasks = np.array([0, 0, 1, 1])
     conds = condition_samples(samples, tasks, seed=0)
-    for s, o, n, sh, i in zip(samples, conds["other_task_video"], conds["no_video"],
-                              conds["shuffled_observation"], conds["other_task_instruction"],
-                              strict=True):
+    for s, o, n, sh, i, im, st in zip(samples, conds["other_task_video"], conds["no_video"],
+                                      conds["shuffled_observation"], conds["other_task_instruction"],
+                                      conds["other_task_image"], conds["other_task_state"],
+                                      strict=True):
         assert o.observation is s.observation and o.video is not s.video
         assert i.video is s.video and i.observation is s.observation
+        assert im.observation is not s.observation and im.state is s.state
+        assert st.state is not s.state and st.observation is s.observation
         assert n.video is None and n.kind == "no_video" and n.observation is s.observation
         assert sh.video is s.video and sh.observation is not s.observation
         assert not np.array_equal(sh.state, s.state)
@@ -62,6 +65,13 @@ def test_condition_samples_replace_exactly_one_input():
     told = [next(j for j, t in enumerate(samples) if t.instruction == i.instruction)
             for i in conds["other_task_instruction"]]
     assert (tasks[told] != tasks).all()
+    donors = [next(j for j, t in enumerate(samples) if t.observation is im.observation)
+              for im in conds["other_task_image"]]
+    assert (tasks[donors] != tasks).all()
+    assert all(st.state is samples[j].state for st, j in zip(conds["other_task_state"], donors))
+    for s in samples:
+        s.state = None                                # a model without proprioception
+    assert "other_task_state" not in condition_samples(samples, tasks, seed=0)
 
 
 def test_policy_eval_says_when_the_model_did_not_learn(policy_project, tmp_path, caplog):

@@ -21,7 +21,7 @@ def _copy(src: Path, dst: Path) -> Path:
 
 
 def test_pretrain_posttrain_eval_and_act(policy_project, tmp_path):
-    from vivla.policy.evaluate import run_policy_eval
+    from vivla.policy.evaluate import OTHER_TASK_CONDITIONS, run_policy_eval
     from vivla.policy.inference import load_policy
     from vivla.policy.interface import BatchPolicy
 
@@ -46,10 +46,9 @@ def test_pretrain_posttrain_eval_and_act(policy_project, tmp_path):
             assert m["samples"] == 4
             gains = {"no_video_l1_ratio", "shuffled_observation_l1_ratio"}
             if split == "seen_heldout":          # 3 seen tasks; the unseen split has one
-                gains |= {"other_task_video_l1_ratio", "other_task_instruction_l1_ratio"}
+                gains |= {f"{c}_l1_ratio" for c in OTHER_TASK_CONDITIONS}
             else:
-                assert "one task" in m["other_task_video"]["skipped"]
-                assert "one task" in m["other_task_instruction"]["skipped"]
+                assert all("one task" in m[c]["skipped"] for c in OTHER_TASK_CONDITIONS)
             assert set(m["gains"]) == gains
             full = m["full"]
             assert 0 <= full["agent_code_accuracy"] <= 1 and 0 <= full["gripper_agreement"] <= 1
@@ -58,7 +57,7 @@ def test_pretrain_posttrain_eval_and_act(policy_project, tmp_path):
             assert "expert_code_accuracy" in full and "expert_code_accuracy" not in m["no_video"]
         assert metrics["models"][name]["seen_heldout"]["agent_episodes"] == 3   # init 1 only
         assert metrics["models"][name]["unseen"]["agent_episodes"] == 3
-    assert isinstance(metrics["learned"], bool)
+    assert isinstance(metrics["learned"], bool) and isinstance(metrics["follows_state"], bool)
     json.dumps(metrics)
 
     policy = load_policy(root / "models/posttrain")

@@ -10,6 +10,10 @@ with it (DESIGN "How we know a model learned"):
 - ``no_video``: the video removed;
 - ``other_task_video``: the expert video of another task's sample;
 - ``other_task_instruction``: the instruction of another task's sample (the right video);
+- ``other_task_image`` / ``other_task_state``: the image(s) / the proprioceptive state of
+  another task's sample (the same donor), the rest the sample's own: which of the two the
+  actions follow (a policy that copies its state's trajectory, not what it sees, fails
+  closed loop);
 - ``shuffled_observation``: the observation (image and state) of another sample.
 
 Reported per split and condition: action L1 (normalised and robot units), its ratio to
@@ -37,8 +41,11 @@ from vivla.policy.data import PairDataset, SampleMix, step_rng
 from vivla.policy.train import MERGED_DIR, dataset
 
 log = logging.getLogger(__name__)
-CONDITIONS = ("full", "no_video", "other_task_video", "other_task_instruction", "shuffled_observation")
-ONE_TASK_SKIPPED = "the split has one task: no other task's video or instruction"
+CONDITIONS = ("full", "no_video", "other_task_video", "other_task_instruction", "other_task_image",
+              "other_task_state", "shuffled_observation")
+OTHER_TASK_CONDITIONS = ("other_task_video", "other_task_instruction", "other_task_image",
+                         "other_task_state")
+ONE_TASK_SKIPPED = "the split has one task: no other task's sample to take an input from"
 ARM = slice(0, 6)
 GRIPPER = 6
 
@@ -106,9 +113,9 @@ def other_indices(n: int, rng: np.random.Generator, groups: np.ndarray | None = 
 def condition_samples(samples: list[PolicySample], tasks: np.ndarray, seed: int,
                       video_tasks: np.ndarray | None = None) -> dict[str, list[PolicySample]]:
     """The full samples and their input ablations (same targets, one input replaced);
-    ``other_task_video`` (a video whose task, ``video_tasks``, is not the sample's) and
-    ``other_task_instruction`` (another task's sample's instruction) only when the samples
-    span two tasks or more."""
+    ``other_task_video`` (a video whose task, ``video_tasks``, is not the sample's) and the
+    other ``other_task_*`` (an input of another task's sample) only when the samples span two
+    tasks or more; ``other_task_state`` only for samples with a state."""
     rng = np.random.default_rng(seed)
     shuffled = other_indices(len(samples), rng)
     out = {
@@ -126,6 +133,12 @@ def condition_samples(samples: list[PolicySample], tasks: np.ndarray, seed: int,
         told = other_indices(len(samples), rng, tasks)
         out["other_task_instruction"] = [replace(s, instruction=samples[j].instruction)
                                          for s, j in zip(samples, told, strict=True)]
+        donor = other_indices(len(samples), rng, tasks)
+        out["other_task_image"] = [replace(s, observation=samples[j].observation)
+                                   for s, j in zip(samples, donor, strict=True)]
+        if all(s.state is not None for s in samples):
+            out["other_task_state"] = [replace(s, state=samples[j].state)
+                                       for s, j in zip(samples, donor, strict=True)]
     return out
 
 
@@ -171,8 +184,9 @@ def score_split(model: ViVLAForActionPrediction, builder: SequenceBuilder, data:
     full = out["full"]
     out["gains"] = {f"{c}_l1_ratio": out[c]["action_l1_ratio"] - full["action_l1_ratio"]
                     for c in CONDITIONS[1:] if c in out}
-    for name in ("other_task_video", "other_task_instruction"):
-        out.setdefault(name, {"skipped": ONE_TASK_SKIPPED})
+    why = ONE_TASK_SKIPPED if "other_task_image" not in out else "the samples carry no state"
+    for name in OTHER_TASK_CONDITIONS:
+        out.setdefault(name, {"skipped": why})
     return out
 
 
@@ -205,6 +219,14 @@ def run_policy_eval(params: Params, root: Path, tracker=None) -> dict[str, Any]:
     # the right video beats no video and, where the split has two tasks, another task's video
     results["video_helps"] = bool(final["unseen"]["gains"]["no_video_l1_ratio"] > 0
                                   and final["unseen"]["gains"].get("other_task_video_l1_ratio", 1) > 0)
+    # Another task's state hurts more than its image: the actions copy the state's trajectory.
+    gains = final.get("seen_heldout", final["unseen"])["gains"]
+    results["follows_state"] = (None if "other_task_state_l1_ratio" not in gains else
+                                bool(gains["other_task_state_l1_ratio"] > gains["other_task_image_l1_ratio"]))
+    if results["follows_state"]:
+        log.warning("policy_eval: the actions follow the proprioceptive state more than the image: "
+                    "another task's state raises the L1 ratio by %.3f, its image by %.3f",
+                    gains["other_task_state_l1_ratio"], gains["other_task_image_l1_ratio"])
     if not results["learned"]:
         log.warning("policy_eval: the post-trained policy did NOT learn: held-out action L1 / "
                     "median-action L1 = %s (needs < %.2f on every split)",
