@@ -3,7 +3,7 @@ import numpy as np
 from PIL import Image
 
 from vivla.eval.records import TrialRecord
-from vivla.eval.report import bar_plot, markdown_table, side_by_side, summarize, write_mp4
+from vivla.eval.report import bar_plot, markdown_table, progress_of, side_by_side, summarize, write_mp4
 
 
 def _rec(suite, task, split, trial, cond, emb, status, reason=""):
@@ -22,6 +22,19 @@ RECORDS = [
     _rec("libero_object", 4, "unseen", 0, "full", "UR5e", "skipped", "no UR5e expert"),
     _rec("libero_goal", 2, "unseen", 0, "no_video", "none", "success"),
 ]
+
+
+def test_graded_measure_says_how_far_beside_the_object_the_hand_closed():
+    recs = [_rec("libero_object", 0, "seen", k, "full", "Panda", "failure") for k in range(3)]
+    for r, off in zip(recs, ([0.03, 0.04, -0.02], None, [0.0, 0.01, -0.05]), strict=True):
+        r.progress = {"closest_approach_m": 0.02, "max_lift_m": 0.0, "lifted": False,
+                      "first_close_offset_m": off}
+    g = progress_of(recs)
+    assert g["closed_trials"] == 2 and g["graded_trials"] == 3
+    assert g["median_first_close_xy_m"] == np.median([0.05, 0.01])   # horizontal only
+    recs[0].progress.pop("first_close_offset_m")                     # a record before the field
+    recs[2].progress["first_close_offset_m"] = None
+    assert "median_first_close_xy_m" not in progress_of(recs)
 
 
 def test_summary_counts_errors_as_failures_and_leaves_skipped_trials_out():

@@ -34,10 +34,16 @@ def progress_of(recs: list[TrialRecord]) -> dict[str, Any]:
     graded = [p for r in recs if (p := getattr(r, "progress", None)) and p.get("lifted") is not None]
     if not graded:
         return {}
-    return {"lifted_rate": sum(p["lifted"] for p in graded) / len(graded),
-            "mean_closest_approach_m": float(np.mean([p["closest_approach_m"] for p in graded])),
-            "mean_max_lift_m": float(np.mean([p["max_lift_m"] for p in graded])),
-            "graded_trials": len(graded)}
+    out = {"lifted_rate": sum(p["lifted"] for p in graded) / len(graded),
+           "mean_closest_approach_m": float(np.mean([p["closest_approach_m"] for p in graded])),
+           "mean_max_lift_m": float(np.mean([p["max_lift_m"] for p in graded])),
+           "graded_trials": len(graded)}
+    # How far beside the goal object the hand first closed (records before this field: none).
+    closes = [np.hypot(*o[:2]) for p in graded if (o := p.get("first_close_offset_m"))]
+    if closes:
+        out["median_first_close_xy_m"] = float(np.median(closes))
+        out["closed_trials"] = len(closes)
+    return out
 
 
 def rate_of(recs: list[TrialRecord]) -> dict[str, Any]:
