@@ -3,7 +3,14 @@ import numpy as np
 from PIL import Image
 
 from vivla.eval.records import TrialRecord
-from vivla.eval.report import bar_plot, markdown_table, progress_of, side_by_side, summarize, write_mp4
+from vivla.eval.report import (
+    bar_plot,
+    markdown_table,
+    progress_of,
+    side_by_side,
+    summarize,
+    write_mp4,
+)
 
 
 def _rec(suite, task, split, trial, cond, emb, status, reason=""):

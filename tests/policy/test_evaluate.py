@@ -68,7 +68,7 @@ def test_condition_samples_replace_exactly_one_input():
     donors = [next(j for j, t in enumerate(samples) if t.observation is im.observation)
               for im in conds["other_task_image"]]
     assert (tasks[donors] != tasks).all()
-    assert all(st.state is samples[j].state for st, j in zip(conds["other_task_state"], donors))
+    assert all(st.state is samples[j].state for st, j in zip(conds["other_task_state"], donors, strict=True))
     for s in samples:
         s.state = None                                # a model without proprioception
     assert "other_task_state" not in condition_samples(samples, tasks, seed=0)
