@@ -155,7 +155,8 @@ policy:                       # ViVLA: pretrain, posttrain (LoRA), policy_eval
     action_decoder_heads: 4
     action_decoder_context: act_and_observation   # what the decoder pools: act (the ACT states
                               # only, the paper's) or act_and_observation (README: why here)
-    state_dim: 8              # proprioceptive state into the action decoder (paper: 0, none)
+    state_dim: 0              # proprioceptive state into the action decoder (0 = none, the paper's;
+                              # README: with 8 the policy copied its state's trajectory)
     wrist_view: true          # the wrist camera's frame after the static one (paper: false; README)
     decoding: parallel        # or autoregressive (the paper's ablation)
     temporal_mask_max: 0.5    # masking ratios ~ U[0, max] (paper: 0.5, 0.5)
