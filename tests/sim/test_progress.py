@@ -18,7 +18,7 @@ def test_progress_separates_a_pick_from_a_still_arm():
         assert still.objects                     # "pick up the X and place it in the basket"
         for _ in range(20):
             env.step(NOOP_ACTION)
-            still.update()
+            still.update(NOOP_ACTION)             # its gripper stays open (-1)
         env.reset(init_state_index=0, seed=0, settle_steps=10)
         demo = ScriptedDemonstrator(env, rng=np.random.default_rng(0))
         demo.reset()

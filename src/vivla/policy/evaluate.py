@@ -21,7 +21,9 @@ the per-dimension median action of the training data (the baseline that ignores 
 input), gripper open/close agreement, R^2 of the six arm dimensions, and the latent-code
 accuracies. ``learned`` is true when the full condition's L1 ratio is below
 ``policy.eval.learned_ratio`` on every scored split of the post-trained model; a model that
-did not learn says so in the log and in ``metrics/policy.json``.
+did not learn says so in the log and in ``metrics/policy.json``. ``follows_state`` is true
+when another task's state raises the L1 ratio more than another task's image does (on
+``seen_heldout``, else ``unseen``; None without a state or with one task), and is warned of.
 """
 
 from __future__ import annotations

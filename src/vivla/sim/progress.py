@@ -8,9 +8,10 @@ evaluation only) for the movable objects a task's goal names (LIBERO's
 - ``closest_approach_m``: the smallest distance from the grip site to a goal object;
 - ``max_lift_m``: the largest rise of a goal object above its height after settling;
 - ``lifted``: that rise exceeded ``LIFT_M`` (the object was grasped and raised);
-- ``first_close_offset_m``: where the nearest goal object was, relative to the grip site
-  (x, y, z, world frame), when the gripper was first commanded closed: a grasp that misses
-  shows whether the hand closed too high (z < 0: the object below) or beside the object.
+- ``first_close_offset_m``: where the nearest goal object's body origin was, relative to the
+  grip site (x, y, z, world frame), when the gripper was first commanded closed: x, y say
+  whether a grasp that missed closed beside its object (the origin often sits at the
+  object's base, so z is not a height error by itself).
 
 Tasks whose goal moves no object (open a drawer, turn on the stove) report the
 articulation-free fields as None.
@@ -36,7 +37,8 @@ def goal_objects(env: Any) -> list[str]:
 
 
 class TaskProgress:
-    """Call ``update()`` after every step of a trial (right after the reset for the start).
+    """Call ``update(action)`` after every step of a trial with the action just sent
+    (``update()`` right after the reset; without the action no close is recorded).
 
     A measurement is not an outcome: if reading the scene fails, the summary says why and
     the trial goes on."""
